@@ -1,0 +1,23 @@
+"""Exceptions a user can act on. The CLI prints their message on one line and exits 2."""
+
+from __future__ import annotations
+
+
+class TaichiShrinkError(Exception):
+    """Base class: an error whose message says what is wrong and what is allowed."""
+
+
+class ParameterError(TaichiShrinkError, ValueError):
+    """A parameter has the wrong type, is out of range, or is unknown."""
+
+
+class InputFileError(TaichiShrinkError):
+    """An input file (seeds, config, run file) is missing, unreadable or malformed."""
+
+
+class OutputPathError(TaichiShrinkError):
+    """An output path cannot be written."""
+
+
+class NumericalInstabilityError(TaichiShrinkError, FloatingPointError):
+    """The integration blew up (non-finite values or runaway displacements)."""

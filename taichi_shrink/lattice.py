@@ -1,0 +1,236 @@
+"""The vectorizable random lattice and its beam network, built with numpy and scipy.
+
+MODEL.md §1: one Voronoi seed per unit plaquette of an L x L grid, drawn uniformly in a
+centred square of side ``a``; the Voronoi cells are clipped exactly to [0, L]^2 (by
+mirroring the seeds across the four sides, which makes each side a cell boundary).
+MODEL.md §2: a beam joins every pair of polygons that share an edge longer than
+``edge_tol``; its constants are computed here, once.
+
+Everything is a flat numpy array named ``polygon_*`` or ``beam_*``; polygons are
+numbered in the order of their seeds, beams are sorted by (i, j) with i < j.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import Voronoi
+
+from .errors import InputFileError, ParameterError
+from .params import Params
+
+__all__ = ["Lattice", "build_lattice", "voronoi_lattice", "random_seeds", "load_seeds",
+           "polygon_geometry", "draw_thresholds", "seed_streams"]
+
+
+@dataclass
+class Lattice:
+    """A clipped Voronoi layer and its beams (static geometry, CGS units, l = 1 cm).
+
+    Polygon arrays have length N, beam arrays length B.
+    """
+
+    L: int
+    seeds: np.ndarray               #: (N, 2) f64, Voronoi seeds [cm]
+    polygon_vert_offset: np.ndarray  #: (N+1,) i64, CSR offsets into polygon_verts
+    polygon_verts: np.ndarray        #: (V, 2) f64, vertices, counter-clockwise per polygon [cm]
+    polygon_area: np.ndarray         #: (N,) f64, A_i [cm^2]
+    polygon_centroid: np.ndarray     #: (N, 2) f64, r_i^0 [cm]
+    polygon_inertia_area: np.ndarray  #: (N,) f64, polar second moment of area about the centroid [cm^4]
+    polygon_radius: np.ndarray       #: (N,) f64, R_i = sqrt(A_i / pi) [cm]
+    polygon_boundary: np.ndarray     #: (N,) bool, a vertex on the sample perimeter: fixed
+    beam_i: np.ndarray               #: (B,) i32, first polygon (i < j)
+    beam_j: np.ndarray               #: (B,) i32, second polygon
+    beam_edge: np.ndarray            #: (B, 2, 2) f64, end points of the shared Voronoi edge [cm]
+
+    @property
+    def n_polygons(self) -> int:
+        return len(self.polygon_area)
+
+    @property
+    def n_beams(self) -> int:
+        return len(self.beam_i)
+
+    def polygon(self, k: int) -> np.ndarray:
+        """Vertices (n, 2) of polygon k, counter-clockwise."""
+        return self.polygon_verts[self.polygon_vert_offset[k]:self.polygon_vert_offset[k + 1]]
+
+    @property
+    def beam_l0(self) -> np.ndarray:
+        """(B,) initial beam length l_0 = |r_j^0 - r_i^0| [cm]."""
+        d = self.polygon_centroid[self.beam_j] - self.polygon_centroid[self.beam_i]
+        return np.hypot(d[:, 0], d[:, 1])
+
+    @property
+    def beam_S0(self) -> np.ndarray:
+        """(B,) cross-section S_0 = shared edge length x h, h = 1 cm [cm^2]."""
+        e = self.beam_edge[:, 1] - self.beam_edge[:, 0]
+        return np.hypot(e[:, 0], e[:, 1])
+
+    def beam_constants(self, E: float, G: float) -> dict[str, np.ndarray]:
+        """Per-beam elastic constants of MODEL §2 (CGS).
+
+        Returns ``l0`` [cm], ``S0`` [cm^2], ``I`` [cm^4] = h S0^3 / 12, ``D_b`` = E S0 / l0
+        [dyn/cm], ``b`` = l0 / (G S0), ``c`` = l0^3 / (E I), ``beta`` = 1 / (b + c/12)
+        [dyn/cm] and ``d`` = beta (b/c + 1/3) [dyn/cm].
+        """
+        l0, S0 = self.beam_l0, self.beam_S0
+        h = 1.0
+        inertia = h * S0**3 / 12.0
+        b = l0 / (G * S0)
+        c = l0**3 / (E * inertia)
+        beta = 1.0 / (b + c / 12.0)
+        d = beta * (b / c + 1.0 / 3.0)
+        return {"l0": l0, "S0": S0, "I": inertia, "D_b": E * S0 / l0, "b": b, "c": c,
+                "beta": beta, "d": d}
+
+
+# ---------------------------------------------------------------------------- seeds
+def seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """Two independent generators from one integer seed: (lattice, thresholds)."""
+    ss_lattice, ss_thresholds = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(ss_lattice), np.random.default_rng(ss_thresholds)
+
+
+def random_seeds(L: int, a: float, rng: np.random.Generator) -> np.ndarray:
+    """One point per unit plaquette, uniform in a centred square of side ``a``.
+
+    Polygon k = iy * L + ix sits in plaquette (ix, iy). Returns (L*L, 2) [cm].
+    """
+    iy, ix = np.divmod(np.arange(L * L), L)
+    centre = np.stack([ix + 0.5, iy + 0.5], axis=1)
+    return centre + a * (rng.random((L * L, 2)) - 0.5)
+
+
+def load_seeds(path: str | Path, L: int) -> np.ndarray:
+    """Read user seeds (N x 2) from ``.npy``, ``.csv`` or ``.txt``; check they lie in (0, L)^2."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputFileError(f"seeds file {str(p)!r} does not exist")
+    try:
+        if p.suffix == ".npy":
+            pts = np.load(p, allow_pickle=False)
+        elif p.suffix == ".csv":
+            pts = np.loadtxt(p, delimiter=",", ndmin=2, comments="#")
+        elif p.suffix == ".txt":
+            pts = np.loadtxt(p, ndmin=2, comments="#")
+        else:
+            raise InputFileError(f"seeds file {str(p)!r}: unknown format {p.suffix!r}; use .npy, .csv or .txt")
+    except InputFileError:
+        raise
+    except Exception as exc:  # numpy raises ValueError/OSError/EOFError on bad files
+        raise InputFileError(f"seeds file {str(p)!r} cannot be read: {exc}") from None
+    pts = np.asarray(pts, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+        raise InputFileError(f"seeds file {str(p)!r} holds an array of shape {pts.shape}; expected N x 2 with N >= 2")
+    if not np.all(np.isfinite(pts)):
+        raise InputFileError(f"seeds file {str(p)!r} holds non-finite coordinates")
+    outside = ~np.all((pts > 0) & (pts < L), axis=1)
+    if outside.any():
+        k = int(np.argmax(outside))
+        raise InputFileError(
+            f"seeds file {str(p)!r}: seed {k} at ({pts[k, 0]:g}, {pts[k, 1]:g}) is outside the sample "
+            f"(0, {L})^2; set the lattice size with --L")
+    if len(np.unique(pts, axis=0)) != len(pts):
+        raise InputFileError(f"seeds file {str(p)!r} holds duplicate seeds")
+    return pts
+
+
+# ------------------------------------------------------------------------ geometry
+def polygon_geometry(verts: np.ndarray) -> tuple[float, np.ndarray, float]:
+    """Area, centroid and polar second moment of area about the centroid of a simple
+    counter-clockwise polygon (exact shoelace formulas)."""
+    o = verts.mean(axis=0)
+    x, y = (verts - o).T
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = cross.sum() / 2.0
+    cx = ((x + xn) * cross).sum() / (6.0 * area)
+    cy = ((y + yn) * cross).sum() / (6.0 * area)
+    ixx = ((y * y + y * yn + yn * yn) * cross).sum() / 12.0
+    iyy = ((x * x + x * xn + xn * xn) * cross).sum() / 12.0
+    j_origin = ixx + iyy
+    j_centroid = j_origin - area * (cx * cx + cy * cy)
+    return float(area), np.array([cx, cy]) + o, float(j_centroid)
+
+
+def voronoi_lattice(seeds: np.ndarray, L: int, edge_tol: float = 1e-9) -> Lattice:
+    """Voronoi tessellation of ``seeds`` clipped exactly to [0, L]^2, with its beams."""
+    seeds = np.asarray(seeds, dtype=float)
+    n = len(seeds)
+    x, y = seeds.T
+    mirrors = [np.stack([-x, y], 1), np.stack([2 * L - x, y], 1),
+               np.stack([x, -y], 1), np.stack([x, 2 * L - y], 1)]
+    vor = Voronoi(np.concatenate([seeds, *mirrors]))
+    vv = vor.vertices.copy()
+    # snap vertices that lie on the perimeter onto it exactly
+    snap = 1e-9 * max(L, 1)
+    for col in (0, 1):
+        vv[np.abs(vv[:, col]) < snap, col] = 0.0
+        vv[np.abs(vv[:, col] - L) < snap, col] = float(L)
+
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    verts_list, area, cen, jarea = [], np.empty(n), np.empty((n, 2)), np.empty(n)
+    boundary = np.zeros(n, dtype=bool)
+    for k in range(n):
+        region = vor.regions[vor.point_region[k]]
+        if -1 in region or len(region) < 3:
+            raise ParameterError(f"Voronoi cell of seed {k} is unbounded or degenerate; check the seeds")
+        pv = vv[region]
+        # drop repeated vertices (cocircular seeds, e.g. a = 0)
+        keep = np.ones(len(pv), dtype=bool)
+        for m in range(len(pv)):
+            if np.hypot(*(pv[m] - pv[m - 1])) <= edge_tol and m > 0:
+                keep[m] = False
+        pv = pv[keep]
+        if len(pv) > 3 and np.hypot(*(pv[0] - pv[-1])) <= edge_tol:
+            pv = pv[:-1]
+        sx, sy = (pv - pv.mean(0)).T
+        if (sx * np.roll(sy, -1) - np.roll(sx, -1) * sy).sum() < 0:
+            pv = pv[::-1]
+        a_k, c_k, j_k = polygon_geometry(pv)
+        area[k], cen[k], jarea[k] = a_k, c_k, j_k
+        boundary[k] = bool(np.any((pv == 0.0) | (pv == float(L))))
+        verts_list.append(pv)
+        offsets[k + 1] = offsets[k] + len(pv)
+
+    rp = vor.ridge_points
+    rv = np.asarray(vor.ridge_vertices)
+    inner = (rp[:, 0] < n) & (rp[:, 1] < n) & (rv.min(axis=1) >= 0)
+    rp, rv = rp[inner], rv[inner]
+    edge = vv[rv]                                     # (R, 2, 2)
+    length = np.hypot(*(edge[:, 1] - edge[:, 0]).T)
+    ok = length > edge_tol
+    rp, edge = rp[ok], edge[ok]
+    bi, bj = rp.min(axis=1), rp.max(axis=1)
+    order = np.lexsort((bj, bi))
+    return Lattice(
+        L=int(L), seeds=seeds, polygon_vert_offset=offsets,
+        polygon_verts=np.concatenate(verts_list), polygon_area=area, polygon_centroid=cen,
+        polygon_inertia_area=jarea, polygon_radius=np.sqrt(area / math.pi),
+        polygon_boundary=boundary, beam_i=bi[order].astype(np.int32),
+        beam_j=bj[order].astype(np.int32), beam_edge=edge[order])
+
+
+def build_lattice(params: Params) -> Lattice:
+    """The lattice of a run: the user's seeds file if ``params.seeds`` is set, else the
+    random lattice of (L, a) drawn from ``params.seed``."""
+    if params.seeds is not None:
+        pts = load_seeds(params.seeds, params.L)
+    else:
+        pts = random_seeds(params.L, params.a, seed_streams(params.seed)[0])
+    return voronoi_lattice(pts, params.L, params.edge_tol)
+
+
+def draw_thresholds(n_beams: int, params: Params) -> tuple[np.ndarray, np.ndarray]:
+    """Per-beam breaking thresholds (MODEL §4): eps_th and Theta_th [rad], each uniform on
+    mean * [1 - delta, 1 + delta], independently, from the seed's threshold stream."""
+    rng = seed_streams(params.seed)[1]
+    d = params.delta
+    u = rng.random((2, n_beams))
+    eps = params.eps_th * (1.0 - d + 2.0 * d * u[0])
+    theta = params.theta_th_rad * (1.0 - d + 2.0 * d * u[1])
+    return eps, theta

@@ -1,0 +1,165 @@
+"""Run files: one HDF5 file per simulated sample, readable with h5py alone.
+
+Layout (``N`` polygons, ``B`` beams, ``H`` history rows, ``S`` snapshots)::
+
+    /                      attrs: format = "taichi-shrink run", format_version = 1,
+                                  params (JSON: every physical parameter, plus the keys
+                                  taichi_shrink_version, taichi_version, numpy_version),
+                                  arch, complete = True, final_strain
+    lattice/seeds          (N, 2) f64   Voronoi seeds [cm]
+    lattice/area           (N,)   f64   polygon area [cm^2]
+    lattice/centroid       (N, 2) f64   initial centroid r_i^0 [cm]
+    lattice/mass           (N,)   f64   m_i = rho h A_i [g]
+    lattice/inertia        (N,)   f64   J_i, polar moment of inertia about the centroid [g cm^2]
+    lattice/radius         (N,)   f64   equal-area radius R_i [cm]
+    lattice/boundary       (N,)   bool  fixed boundary polygon
+    lattice/vert_offset    (N+1,) i64   CSR offsets into lattice/verts
+    lattice/verts          (V, 2) f64   polygon vertices, counter-clockwise [cm]
+    beams/i, beams/j       (B,)   i32   the two polygons (i < j)
+    beams/edge             (B, 2, 2) f64  end points of the shared Voronoi edge [cm]
+    beams/l0               (B,)   f64   initial length [cm]
+    beams/eps_th           (B,)   f64   breaking strain
+    beams/theta_th         (B,)   f64   breaking angle [rad]
+    beams/broken_at        (B,)   f64   imposed strain at which the beam broke; NaN: intact
+    beams/broken_step      (B,)   i64   time step at which it broke; -1: intact
+    history/step, time, strain, broken, broken_fraction, kinetic_energy   (H,)
+    snapshots/strain       (S,)   f64   imposed strain of each stored state
+    snapshots/displacement (S, N, 2) f64  u_i = r_i - r_i^0 [cm]
+    snapshots/rotation     (S, N) f64   phi_i [rad]
+    snapshots/beam_strain  (S, B) f64   eps_b of every beam (NaN where broken)
+
+Files are written to a temporary name beside the target and renamed when complete, so a
+file under the final name is always whole.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from .errors import InputFileError, OutputPathError
+
+__all__ = ["RunData", "write_run", "read_run", "versions", "check_writable", "FORMAT", "FORMAT_VERSION"]
+
+FORMAT = "taichi-shrink run"
+FORMAT_VERSION = 1
+
+
+def versions() -> dict[str, str]:
+    """Versions of the software that makes a run file."""
+    import taichi as ti
+    from . import __version__
+    return {"taichi_shrink_version": __version__,
+            "taichi_version": ".".join(map(str, ti.__version__)),
+            "numpy_version": np.__version__}
+
+
+@dataclass
+class RunData:
+    """The content of one run file, as numpy arrays (see the module docstring)."""
+
+    params: dict[str, Any]
+    lattice: dict[str, np.ndarray]
+    beams: dict[str, np.ndarray]
+    history: dict[str, np.ndarray]
+    snapshots: dict[str, np.ndarray] = field(default_factory=dict)
+    attrs: dict[str, Any] = field(default_factory=dict)
+    path: str | None = None
+
+    @property
+    def broken_at(self) -> np.ndarray:
+        return self.beams["broken_at"]
+
+    @property
+    def final_strain(self) -> float:
+        return float(self.attrs.get("final_strain", self.history["strain"][-1]))
+
+
+def check_writable(path: str | Path, what: str = "output file") -> Path:
+    """Fail early, with a clear message, if ``path`` cannot be created."""
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise OutputPathError(f"{what} {str(p)!r} is a directory; give a file name")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputPathError(f"{what} {str(p)!r} cannot be written: {exc.strerror or exc}") from None
+    if not os.access(parent, os.W_OK):
+        raise OutputPathError(f"{what} {str(p)!r} cannot be written: no write permission in {str(parent)!r}")
+    return p
+
+
+def write_run(path: str | Path, data: RunData) -> Path:
+    """Write ``data`` atomically to ``path`` (temporary file + rename)."""
+    p = check_writable(path, "run file")
+    fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w", track_order=False) as f:
+            f.attrs["format"] = FORMAT
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["params"] = json.dumps(data.params, sort_keys=True)
+            for k, v in sorted(data.attrs.items()):
+                f.attrs[k] = v
+            for group, content in (("lattice", data.lattice), ("beams", data.beams),
+                                   ("history", data.history), ("snapshots", data.snapshots)):
+                g = f.create_group(group)
+                for k in sorted(content):
+                    g.create_dataset(k, data=np.asarray(content[k]))
+            f.attrs["complete"] = True
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return p
+
+
+_REQUIRED = {"lattice": ("seeds", "area", "boundary", "centroid", "mass", "vert_offset", "verts"),
+             "beams": ("i", "j", "broken_at")}
+
+
+def read_run(path: str | Path, *, snapshots: bool = True) -> RunData:
+    """Read a run file; raise :class:`InputFileError` naming the file if it is missing,
+    truncated, incomplete or lacks a required dataset."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputFileError(f"run file {str(p)!r} does not exist")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise InputFileError(f"run file {str(p)!r} is not a readable HDF5 file (truncated or corrupt?): {exc}") from None
+    with f:
+        if f.attrs.get("format") != FORMAT:
+            raise InputFileError(f"run file {str(p)!r} is not a taichi-shrink run file")
+        if not bool(f.attrs.get("complete", False)):
+            raise InputFileError(f"run file {str(p)!r} is incomplete")
+        for group, names in _REQUIRED.items():
+            for name in names:
+                if f"{group}/{name}" not in f:
+                    raise InputFileError(f"run file {str(p)!r} has no dataset {group}/{name}")
+        try:
+            params = json.loads(f.attrs["params"])
+            out = RunData(
+                params=params,
+                lattice={k: v[()] for k, v in f["lattice"].items()},
+                beams={k: v[()] for k, v in f["beams"].items()},
+                history={k: v[()] for k, v in f["history"].items()} if "history" in f else {},
+                snapshots=({k: v[()] for k, v in f["snapshots"].items()}
+                           if snapshots and "snapshots" in f else {}),
+                attrs={k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()
+                       if k not in ("params",)},
+                path=str(p))
+        except (OSError, KeyError, ValueError) as exc:
+            raise InputFileError(f"run file {str(p)!r} cannot be read: {exc}") from None
+    return out

@@ -1,0 +1,69 @@
+"""Start (and restart) the Taichi runtime. Nothing here runs at import time.
+
+``init()`` must be called before any engine or rasterizer object is made; the command
+line does it in ``main()``, the tests in a fixture. Calling it again with the same
+settings does nothing; with other settings it resets Taichi (every existing field and
+compiled kernel is dropped).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import taichi as ti
+
+from .errors import ParameterError
+
+__all__ = ["init", "current", "real_dtype"]
+
+log = logging.getLogger(__name__)
+_STATE: dict | None = None
+
+
+def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
+         debug: bool = False, force: bool = False) -> dict:
+    """Initialise Taichi.
+
+    Parameters
+    ----------
+    arch : "cpu" or "cuda"
+    threads : CPU threads (0: all cores). Results do not depend on it.
+    precision : "f64" or "f32", the default float type of fields and kernels.
+    """
+    global _STATE
+    if arch not in ("cpu", "cuda"):
+        raise ParameterError(f"parameter 'arch' = {arch!r} is not allowed; choose one of cpu, cuda")
+    if precision not in ("f64", "f32"):
+        raise ParameterError(f"parameter 'precision' = {precision!r} is not allowed; choose one of f64, f32")
+    if threads < 0:
+        raise ParameterError(f"parameter 'threads' = {threads!r} is out of range; allowed: 0 <= threads")
+    want = {"arch": arch, "threads": threads or os.cpu_count() or 1, "precision": precision, "debug": debug}
+    if _STATE == want and not force:
+        return _STATE
+    if _STATE is not None:
+        ti.reset()
+    fp = ti.f64 if precision == "f64" else ti.f32
+    kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug, random_seed=0,
+                  log_level=ti.WARN, offline_cache=True)
+    if arch == "cpu":
+        ti.init(arch=ti.cpu, cpu_max_num_threads=want["threads"], **kwargs)
+    else:
+        ti.init(arch=ti.cuda, **kwargs)
+        if ti.lang.impl.current_cfg().arch != ti.cuda:
+            raise ParameterError("parameter 'arch' = 'cuda' is not available on this machine (no CUDA device)")
+    _STATE = want
+    log.debug("taichi initialised: %s", want)
+    return _STATE
+
+
+def current() -> dict | None:
+    """The settings of the running Taichi runtime, or None before ``init``."""
+    return _STATE
+
+
+def real_dtype():
+    """The Taichi float type chosen at ``init``."""
+    if _STATE is None:
+        raise RuntimeError("taichi_shrink.init() has not been called")
+    return ti.f64 if _STATE["precision"] == "f64" else ti.f32
