@@ -44,7 +44,7 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
     if _STATE is not None:
         ti.reset()
     fp = ti.f64 if precision == "f64" else ti.f32
-    kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug, random_seed=0,
+    kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug, random_seed=0, fast_math=False,
                   log_level=ti.WARN, offline_cache=True)
     if arch == "cpu":
         ti.init(arch=ti.cpu, cpu_max_num_threads=want["threads"], **kwargs)

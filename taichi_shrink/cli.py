@@ -1,0 +1,219 @@
+"""The ``taichi-shrink`` command line.
+
+Every model parameter is an option of the same name as its key in a TOML config file
+(``--strain-rate`` on the command line, ``strain_rate`` or ``strain-rate`` in the file);
+options given on the command line override the file. Errors a user can fix print one
+line naming the parameter or file and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from . import __version__
+from .errors import ParameterError, TaichiShrinkError
+from .params import PARAM_DOCS, Params, load_params
+
+log = logging.getLogger("taichi_shrink")
+
+DEMO_DIR = Path("demo-output")
+
+
+def _strain_list(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated strains, got {text!r}") from None
+
+
+def add_param_arguments(parser: argparse.ArgumentParser) -> None:
+    """One option per :class:`Params` field (default None: "not given")."""
+    parser.add_argument("--config", metavar="FILE.toml", help="TOML file of parameters (keys as the options below)")
+    g = parser.add_argument_group("model parameters (defaults: MODEL.md Table I; see README)")
+    for f in dataclasses.fields(Params):
+        m = PARAM_DOCS[f.name]
+        opt = "--" + f.name.replace("_", "-")
+        unit = f" [{m['unit']}]" if m["unit"] else ""
+        helptext = f"{m['doc']}{unit} (default {f.default!r})"
+        typ = f.type if isinstance(f.type, str) else f.type.__name__
+        if typ == "bool":
+            g.add_argument(opt, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=helptext)
+        else:
+            conv = {"int": int, "float": float}.get(typ, str)
+            g.add_argument(opt, dest=f.name, type=conv, default=None, help=helptext,
+                           choices=m["choices"], metavar=f.name.upper() if not m["choices"] else None)
+
+
+def params_from_args(args: argparse.Namespace) -> Params:
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(Params)}
+    return load_params(getattr(args, "config", None), **given)
+
+
+def add_output_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("pictures and movies")
+    g.add_argument("--movie", metavar="OUT.mp4", help="stream a movie of the run into this MP4 file")
+    g.add_argument("--fps", type=int, default=30, help="frames per second of the movie (default 30)")
+    g.add_argument("--frame-every", type=float, default=None, metavar="STRAIN",
+                   help="strain interval between movie frames (default until/200)")
+    g.add_argument("--mode", default="strain", help="picture mode: strain, cracks, fragments, lattice")
+    g.add_argument("--snapshot-at", type=_strain_list, default=[], metavar="E1,E2,...",
+                   help="store the state at these strains in the run file and write PNG stills")
+    g.add_argument("--snapshot-dir", default=None, metavar="DIR", help="folder of the PNG stills")
+    g.add_argument("--width", type=int, default=None, help="picture width in pixels (default ~10 px per l)")
+
+
+def _live_output_class(args):
+    """The rendering observer class when pictures are asked for, else None."""
+    if not args.movie and not args.snapshot_at:
+        return None
+    try:
+        from .viz.movie import LiveOutput
+    except ImportError as exc:  # pragma: no cover - viz ships with the package
+        log.warning("pictures are not available (%s); running without them", exc)
+        return None
+    return LiveOutput
+
+
+def _run_one(params: Params, out: Path, args, *, progress: bool = True):
+    from .runfile import check_writable
+    from .runtime import init
+    from .simulation import Simulation
+    check_writable(out, "run file")
+    snaps = sorted(args.snapshot_at)
+    for x in snaps:
+        if not (0 <= x <= params.until):
+            raise ParameterError(f"option '--snapshot-at' = {x:g} is beyond the run; allowed: 0 <= strain <= until = {params.until:g}")
+    init(params.arch, params.threads, params.precision)
+    sim = Simulation(params)
+    observers = []
+    live_cls = _live_output_class(args)
+    if live_cls is not None:
+        live = live_cls(sim.lattices[0], sim.specs[0].eps_th, movie=args.movie, fps=args.fps,
+                        frame_every=args.frame_every, mode=args.mode, snapshot_at=snaps,
+                        snapshot_dir=args.snapshot_dir or str(out.parent), width=args.width,
+                        until=params.until)
+        live.validate()
+        observers.append(live)
+    from .runfile import write_run
+    t0 = time.perf_counter()
+    result = sim.run(observers=observers, snapshot_at=snaps, progress=progress)[0]
+    wall = time.perf_counter() - t0
+    result.path = write_run(out, result.data)
+    return result, sim, wall
+
+
+def _summary(result, sim, wall: float) -> str:
+    beams = sim.model.n_beams
+    onset = result.onset_strain
+    lines = [
+        f"run file        {result.path}",
+        f"layer           L = {sim.params[0].L}, {sim.model.n_polygons} polygons, {beams} beams, "
+        f"a = {sim.params[0].a:g}, delta = {sim.params[0].delta:g}, seed = {sim.params[0].seed}",
+        f"final strain    {result.data.final_strain:.5f}",
+        f"onset strain    {onset:.5f}" if onset == onset else "onset strain    none (no beam broke)",
+        f"broken fraction {result.broken_fraction:.4f}",
+        f"speed           {result.steps / wall:.0f} steps/s, {result.steps * beams / wall:.3g} beam-steps/s "
+        f"({result.steps} steps in {wall:.1f} s)",
+    ]
+    return "\n".join(lines)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    params = params_from_args(args)
+    result, sim, wall = _run_one(params, Path(args.out), args, progress=not args.quiet)
+    print(_summary(result, sim, wall))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    out_dir = Path(args.out_dir)
+    params = params_from_args(args)
+    if not args.movie:
+        args.movie = str(out_dir / "demo.mp4")
+    if not args.snapshot_at:
+        u = params.until
+        args.snapshot_at = [round(u * f, 6) for f in (0.5, 0.6, 0.7, 0.8, 1.0)]
+    if not args.snapshot_dir:
+        args.snapshot_dir = str(out_dir)
+    result, sim, wall = _run_one(params, out_dir / "demo.h5", args, progress=not args.quiet)
+    print(_summary(result, sim, wall))
+    print(f"movie           {args.movie}")
+    print(f"stills          {args.snapshot_dir}/")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="taichi-shrink", description=__doc__.split("\n")[0] + " "
+                                     "Shrinkage-induced cracking of a thin brittle layer (discrete element model).")
+    parser.add_argument("--version", action="version", version=f"taichi-shrink {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="simulate one sample and write its run file")
+    add_param_arguments(p)
+    add_output_arguments(p)
+    p.add_argument("--out", required=True, metavar="RUN.h5", help="run file to write (HDF5)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("demo", help="simulate a default layer; write a run file, a movie and stills into ./demo-output/")
+    add_param_arguments(p)
+    add_output_arguments(p)
+    p.add_argument("--out-dir", default=str(DEMO_DIR), help="output folder (default ./demo-output)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_demo)
+
+    try:
+        from .analysis.cli import add_analyze_arguments, cmd_analyze
+    except ImportError:
+        pass
+    else:
+        p = sub.add_parser("analyze", help="fragment statistics of run files at chosen strains")
+        add_analyze_arguments(p)
+        p.set_defaults(func=cmd_analyze)
+    try:
+        from .viz.cli import add_render_arguments, cmd_render
+    except ImportError:
+        pass
+    else:
+        p = sub.add_parser("render", help="draw a picture of a run file at a strain")
+        add_render_arguments(p)
+        p.set_defaults(func=cmd_render)
+    try:
+        from .bench import add_bench_arguments, cmd_bench
+    except ImportError:
+        pass
+    else:
+        p = sub.add_parser("bench", help="time the full time step")
+        add_bench_arguments(p)
+        p.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2) if args.verbose else logging.INFO
+    try:
+        from rich.logging import RichHandler
+        logging.basicConfig(level=level, format="%(message)s", handlers=[RichHandler(show_path=False)])
+    except ImportError:  # pragma: no cover
+        logging.basicConfig(level=level)
+    try:
+        return int(args.func(args) or 0)
+    except TaichiShrinkError as exc:
+        print(f"taichi-shrink: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("taichi-shrink: interrupted; nothing was written for the unfinished run", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,443 @@
+"""Taichi fields and kernels of the time step (MODEL.md §2–5).
+
+Static fields mirror :class:`~taichi_shrink.engine.model.Model`; the evolving state is
+
+    q[k][p]          (K x N) vec3 scaled k-th time derivative of (u_x, u_y, phi) of polygon p:
+                                  q[k] = x^(k) dt^k / k!  (Gear: K = 6; Verlet: K = 3)
+    beam_intact      (B,)  i32    1 while the beam holds
+    beam_broken_at   (B,)  f64    imposed strain at which it broke (NaN while intact)
+    beam_broken_step (B,)  i32    time step at which it broke (-1 while intact)
+    beam_eps_b       (B,)  real   beam strain at the last breaking check
+    beam_theta       (B,)  real   max(|Theta^i|, |Theta^j|) at the last check [rad]
+
+One time step is the composition in :meth:`Engine.step`. Forces are first computed per
+beam (both ends) and then gathered by each polygon over its beams in a fixed order, so
+the sums do not depend on the number of threads.
+"""
+
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from ..runtime import real_dtype
+from .model import Model
+from .physics import (MAX_VERTS, beam_kinematics, boundary_crossings, breaking_criterion,
+                      cross2, overlap_polygon, rotate, timoshenko_beam)
+
+__all__ = ["Engine", "GEAR_CORRECTOR", "SERIAL_BELOW"]
+
+#: systems with fewer polygons + beams than this run their loops serially
+SERIAL_BELOW = 60_000
+
+#: Gear fifth-order corrector coefficients for velocity-dependent forces (Allen & Tildesley)
+GEAR_CORRECTOR = (3.0 / 16.0, 251.0 / 360.0, 1.0, 11.0 / 18.0, 1.0 / 6.0, 1.0 / 60.0)
+
+
+@ti.data_oriented
+class Engine:
+    """One batched system on the Taichi backend.
+
+    Parameters
+    ----------
+    model : the static layer.
+    dt : time step [s].
+    integrator : "gear5" or "verlet".
+    tension_only, contacts : the switches of MODEL §3–4 (fixed when kernels compile).
+    """
+
+    def __init__(self, model: Model, dt: float, integrator: str = "gear5",
+                 tension_only: bool = True, contacts: bool = True, serial: bool | None = None) -> None:
+        real = real_dtype()
+        self.model = model
+        self.dt = float(dt)
+        self.inv_dt = 1.0 / self.dt
+        self.half_dt2 = self.dt * self.dt / 2.0
+        self.integrator = integrator
+        self.tension_only = bool(tension_only)
+        self.contacts = bool(contacts)
+        self.order = 6 if integrator == "gear5" else 3
+        N, B, S = model.n_polygons, model.n_beams, model.n_samples
+        V = len(model.polygon_vert_rel)
+        vec2, vec3 = ti.types.vector(2, real), ti.types.vector(3, real)
+        # ---- static layer
+        self.polygon_r0 = ti.field(vec2, N)
+        self.polygon_mass = ti.field(real, N)
+        self.polygon_inertia = ti.field(real, N)
+        self.polygon_free = ti.field(ti.i32, N)
+        self.polygon_sample = ti.field(ti.i32, N)
+        self.polygon_Ds = ti.field(real, N)
+        self.polygon_gamma = ti.field(real, N)
+        self.polygon_vert_offset = ti.field(ti.i32, N + 1)
+        self.polygon_vert_rel = ti.field(vec2, max(V, 1))
+        self.polygon_beam_offset = ti.field(ti.i32, N + 1)
+        self.polygon_beam_slot = ti.field(ti.i32, max(2 * B, 1))
+        self.beam_i = ti.field(ti.i32, max(B, 1))
+        self.beam_j = ti.field(ti.i32, max(B, 1))
+        self.beam_sample = ti.field(ti.i32, max(B, 1))
+        self.beam_d0 = ti.field(vec2, max(B, 1))
+        self.beam_l0 = ti.field(real, max(B, 1))
+        self.beam_Db = ti.field(real, max(B, 1))
+        self.beam_beta = ti.field(real, max(B, 1))
+        self.beam_d = ti.field(real, max(B, 1))
+        self.beam_inv_eps_th2 = ti.field(real, max(B, 1))
+        self.beam_inv_theta_th = ti.field(real, max(B, 1))
+        self.beam_contact_k = ti.field(real, max(B, 1))
+        # ---- evolving state
+        self.q = [ti.field(vec3, N) for _ in range(self.order)]
+        self.polygon_force = ti.field(vec3, N)        #: (F_x, F_y, M) [dyn, dyn cm]
+        self.beam_force_i = ti.field(vec3, max(B, 1))  #: force/torque of beam (or contact) on i
+        self.beam_force_j = ti.field(vec3, max(B, 1))  #: ... and on j
+        self.beam_intact = ti.field(ti.i32, max(B, 1))
+        self.beam_broken_at = ti.field(ti.f64, max(B, 1))
+        self.beam_broken_step = ti.field(ti.i32, max(B, 1))
+        self.beam_eps_b = ti.field(real, max(B, 1))
+        self.beam_theta = ti.field(real, max(B, 1))
+        self.sample_broken = ti.field(ti.i32, S)
+        self.sample_bad = ti.field(ti.i32, S)
+        self.n_beams = B
+        self.n_polygons = N
+        # Taichi's CPU thread pool costs ~0.1 ms per parallel loop here: below this
+        # much work per step, run the loops serially (fused, one launch per chunk)
+        self.serial = (N + B) < SERIAL_BELOW if serial is None else bool(serial)
+        self._upload()
+        self.reset()
+
+    def _upload(self) -> None:
+        m = self.model
+        for name in ("polygon_r0", "polygon_mass", "polygon_inertia", "polygon_free", "polygon_sample",
+                     "polygon_Ds", "polygon_gamma", "polygon_vert_offset", "polygon_vert_rel",
+                     "polygon_beam_offset", "polygon_beam_slot", "beam_i", "beam_j", "beam_sample",
+                     "beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
+                     "beam_inv_theta_th", "beam_contact_k"):
+            arr = np.asarray(getattr(m, name))
+            if arr.shape[0] == 0:
+                continue
+            field = getattr(self, name)
+            if arr.shape[0] < field.shape[0]:
+                pad = np.zeros((field.shape[0] - arr.shape[0],) + arr.shape[1:], arr.dtype)
+                arr = np.concatenate([arr, pad])
+            field.from_numpy(arr.astype(self._np_dtype(field)))
+
+    @staticmethod
+    def _np_dtype(field):
+        return {ti.f64: np.float64, ti.f32: np.float32, ti.i32: np.int32}[field.dtype]
+
+    def reset(self) -> None:
+        """Undeformed, at rest, every beam intact."""
+        for f in self.q:
+            f.fill(0)
+        self.polygon_force.fill(0)
+        self.beam_force_i.fill(0)
+        self.beam_force_j.fill(0)
+        self.beam_intact.fill(1)
+        self.beam_broken_at.fill(math.nan)
+        self.beam_broken_step.fill(-1)
+        self.beam_eps_b.fill(0)
+        self.beam_theta.fill(0)
+        self.sample_broken.fill(0)
+        self.sample_bad.fill(0)
+        if self.model.n_beams == 0:
+            self.beam_intact.fill(0)
+
+    # ================================================================ the time step
+    def step(self, eps: float, n: int) -> None:
+        """Advance one time step to imposed strain ``eps`` (step number ``n``)."""
+        self.predict()
+        self.compute_forces(eps)
+        self.integrate()
+        self.break_beams(eps, n)
+
+    def compute_forces(self, eps: float) -> None:
+        """polygon_force = beams + contacts + substrate + damping, at the current q."""
+        self.beam_forces(eps)
+        if self.contacts:
+            self.contact_forces()
+        self.gather_forces()
+
+    def advance(self, n0: int, count: int, eps_per_step: float, eps_base: float = 0.0) -> None:
+        """Steps n0+1 ... n0+count at strain eps_n = eps_base + n * eps_per_step.
+
+        In serial mode one kernel launch runs all ``count`` steps (the same per-element
+        functions as :meth:`step`, hence the same result bit for bit); in parallel mode
+        each step launches the kernels of :meth:`step`.
+        """
+        if self.serial:
+            self._advance_fused(n0, count, eps_per_step, eps_base)
+        else:
+            for n in range(n0 + 1, n0 + count + 1):
+                self.step(eps_base + n * eps_per_step, n)
+
+    @ti.kernel
+    def _advance_fused(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
+        ti.loop_config(serialize=True)
+        for k in range(count):
+            n = n0 + 1 + k
+            eps = eps_base + ti.f64(n) * eps_per_step
+            for p in range(self.n_polygons):
+                self.predict_polygon(p)
+            for b in range(self.n_beams):
+                self.beam_force(b, eps)
+            if ti.static(self.contacts):
+                for b in range(self.n_beams):
+                    self.contact_force(b)
+            for p in range(self.n_polygons):
+                self.gather_polygon(p)
+            for p in range(self.n_polygons):
+                self.integrate_polygon(p)
+            for b in range(self.n_beams):
+                self.break_beam(b, eps, n)
+
+    # ---------------------------------------------------------------- kernels
+    @ti.kernel
+    def predict(self):
+        """Gear: Taylor (Pascal-triangle) prediction of the six scaled derivatives;
+        Verlet: half kick and drift."""
+        ti.loop_config(serialize=self.serial)
+        for p in range(self.n_polygons):
+            self.predict_polygon(p)
+
+    @ti.kernel
+    def beam_forces(self, eps: ti.f64):
+        """Corotational Timoshenko force and torque of every intact beam (MODEL §2)."""
+        ti.loop_config(serialize=self.serial)
+        for b in range(self.n_beams):
+            self.beam_force(b, eps)
+
+    @ti.kernel
+    def contact_forces(self):
+        """Repulsion between polygons whose beam has broken (MODEL §3)."""
+        ti.loop_config(serialize=self.serial)
+        for b in range(self.n_beams):
+            self.contact_force(b)
+
+    @ti.kernel
+    def gather_forces(self):
+        """Each polygon sums its beams (in beam order), substrate spring and damping."""
+        ti.loop_config(serialize=self.serial)
+        for p in range(self.n_polygons):
+            self.gather_polygon(p)
+
+    @ti.kernel
+    def integrate(self):
+        """Gear corrector, or the second Verlet half kick; fixed polygons stay put."""
+        ti.loop_config(serialize=self.serial)
+        for p in range(self.n_polygons):
+            self.integrate_polygon(p)
+
+    @ti.kernel
+    def break_beams(self, eps: ti.f64, n: ti.i32):
+        """Break, irreversibly, every beam whose criterion reaches 1 (MODEL §4)."""
+        ti.loop_config(serialize=self.serial)
+        for b in range(self.n_beams):
+            self.break_beam(b, eps, n)
+
+    # ---------------------------------------------------------------- per element
+    @ti.func
+    def predict_polygon(self, p):
+        if self.polygon_free[p]:
+            if ti.static(self.order == 6):
+                q0, q1, q2 = self.q[0][p], self.q[1][p], self.q[2][p]
+                q3, q4, q5 = self.q[3][p], self.q[4][p], self.q[5][p]
+                self.q[0][p] = q0 + q1 + q2 + q3 + q4 + q5
+                self.q[1][p] = q1 + 2 * q2 + 3 * q3 + 4 * q4 + 5 * q5
+                self.q[2][p] = q2 + 3 * q3 + 6 * q4 + 10 * q5
+                self.q[3][p] = q3 + 4 * q4 + 10 * q5
+                self.q[4][p] = q4 + 5 * q5
+            else:
+                self.q[1][p] += self.q[2][p]
+                self.q[0][p] += self.q[1][p]
+
+    @ti.func
+    def beam_force(self, b, eps):
+        f_i = ti.Vector([0.0, 0.0, 0.0])
+        f_j = ti.Vector([0.0, 0.0, 0.0])
+        if self.beam_intact[b]:
+            i, j = self.beam_i[b], self.beam_j[b]
+            n, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
+                                                    self.beam_l0[b], eps)
+            f_i, f_j = timoshenko_beam(n, ell, l, th_i, th_j, self.beam_Db[b],
+                                       self.beam_beta[b], self.beam_d[b])
+        self.beam_force_i[b] = f_i
+        self.beam_force_j[b] = f_j
+
+    @ti.func
+    def polygon_vertices(self, p):
+        """Current vertices of polygon p (MAX_VERTS x 2 matrix), their count, the centroid."""
+        V = ti.Matrix.zero(float, MAX_VERTS, 2)
+        start = self.polygon_vert_offset[p]
+        nv = self.polygon_vert_offset[p + 1] - start
+        qp = self.q[0][p]
+        c = self.polygon_r0[p] + ti.Vector([qp[0], qp[1]])
+        for k in range(nv):
+            v = c + rotate(self.polygon_vert_rel[start + k], qp[2])
+            V[k, 0] = v[0]
+            V[k, 1] = v[1]
+        return V, nv, c
+
+    @ti.func
+    def contact_force(self, b):
+        """F = Y A_ov / L_ij, normal to the contact line, applied at its middle."""
+        if not self.beam_intact[b]:
+            i, j = self.beam_i[b], self.beam_j[b]
+            P, n_p, c_i = self.polygon_vertices(i)
+            Q, n_q, c_j = self.polygon_vertices(j)
+            # separating-axis quick test along the chord
+            axis = (c_j - c_i).normalized()
+            max_p = -1e30
+            min_q = 1e30
+            for k in range(n_p):
+                max_p = ti.max(max_p, P[k, 0] * axis[0] + P[k, 1] * axis[1])
+            for k in range(n_q):
+                min_q = ti.min(min_q, Q[k, 0] * axis[0] + Q[k, 1] * axis[1])
+            f_i = ti.Vector([0.0, 0.0, 0.0])
+            f_j = ti.Vector([0.0, 0.0, 0.0])
+            if max_p > min_q:
+                area, centroid = overlap_polygon(P, n_p, Q, n_q)
+                if area > 0.0:
+                    count, p1, p2 = boundary_crossings(P, n_p, Q, n_q)
+                    normal = axis
+                    point = centroid
+                    if count >= 2 and (p2 - p1).norm() > 0.0:
+                        line = (p2 - p1).normalized()
+                        normal = ti.Vector([-line[1], line[0]])
+                        if normal.dot(c_j - c_i) < 0.0:
+                            normal = -normal
+                        point = 0.5 * (p1 + p2)
+                    F = self.beam_contact_k[b] * area * normal   # force on j
+                    f_j = ti.Vector([F[0], F[1], cross2(point - c_j, F)])
+                    f_i = ti.Vector([-F[0], -F[1], cross2(point - c_i, -F)])
+            self.beam_force_i[b] = f_i
+            self.beam_force_j[b] = f_j
+
+    @ti.func
+    def substrate_force(self, p, u):
+        """F^s = -D_s (r - r^0) (MODEL §3)."""
+        return -self.polygon_Ds[p] * ti.Vector([u[0], u[1], 0.0])
+
+    @ti.func
+    def damping_force(self, p, v):
+        """F^d = -gamma m v, M^d = -gamma J omega (MODEL §3)."""
+        g = self.polygon_gamma[p]
+        return -g * ti.Vector([self.polygon_mass[p] * v[0], self.polygon_mass[p] * v[1],
+                               self.polygon_inertia[p] * v[2]])
+
+    @ti.func
+    def gather_polygon(self, p):
+        f = ti.Vector([0.0, 0.0, 0.0])
+        for k in range(self.polygon_beam_offset[p], self.polygon_beam_offset[p + 1]):
+            s = self.polygon_beam_slot[k]
+            if s % 2 == 0:
+                f += self.beam_force_i[s // 2]
+            else:
+                f += self.beam_force_j[s // 2]
+        f += self.substrate_force(p, self.q[0][p])
+        f += self.damping_force(p, self.q[1][p] * self.inv_dt)
+        self.polygon_force[p] = f
+
+    @ti.func
+    def integrate_polygon(self, p):
+        if self.polygon_free[p]:
+            f = self.polygon_force[p]
+            a = ti.Vector([f[0] / self.polygon_mass[p], f[1] / self.polygon_mass[p],
+                           f[2] / self.polygon_inertia[p]])
+            q2_new = a * self.half_dt2
+            if ti.static(self.order == 6):
+                corr = q2_new - self.q[2][p]
+                for k in ti.static(range(6)):
+                    self.q[k][p] += GEAR_CORRECTOR[k] * corr
+            else:
+                self.q[2][p] = q2_new
+                self.q[1][p] += q2_new
+
+    @ti.func
+    def break_beam(self, b, eps, n):
+        if self.beam_intact[b]:
+            i, j = self.beam_i[b], self.beam_j[b]
+            _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
+                                                    self.beam_l0[b], eps)
+            crit, eps_b = breaking_criterion(ell, l, th_i, th_j, self.beam_inv_eps_th2[b],
+                                             self.beam_inv_theta_th[b], self.tension_only)
+            self.beam_eps_b[b] = eps_b
+            self.beam_theta[b] = ti.max(ti.abs(th_i), ti.abs(th_j))
+            if crit >= 1.0:
+                self.beam_intact[b] = 0
+                self.beam_broken_at[b] = eps
+                self.beam_broken_step[b] = n
+                ti.atomic_add(self.sample_broken[self.beam_sample[b]], 1)
+
+    @ti.kernel
+    def check_state(self, max_disp: float):
+        """Flag samples with non-finite or runaway displacements/rotations."""
+        for p in range(self.n_polygons):
+            if self.polygon_free[p]:
+                u = self.q[0][p]
+                d = ti.sqrt(u[0] * u[0] + u[1] * u[1])
+                if not (d <= max_disp) or not (ti.abs(u[2]) <= 1.0):
+                    self.sample_bad[self.polygon_sample[p]] = 1
+
+    @ti.kernel
+    def _measure(self, eps: ti.f64):
+        for b in range(self.n_beams):
+            i, j = self.beam_i[b], self.beam_j[b]
+            _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
+                                                    self.beam_l0[b], eps)
+            self.beam_eps_b[b] = (ell - l) / l
+            self.beam_theta[b] = ti.max(ti.abs(th_i), ti.abs(th_j))
+
+    # ================================================================ host side
+    def measure(self, eps: float) -> tuple[np.ndarray, np.ndarray]:
+        """(eps_b, max |Theta|) of every beam at the current state [-, rad]."""
+        self._measure(eps)
+        B = self.model.n_beams
+        return self.beam_eps_b.to_numpy()[:B].astype(np.float64), self.beam_theta.to_numpy()[:B].astype(np.float64)
+
+    def get_q(self, k: int = 0) -> np.ndarray:
+        """(N, 3) array of the k-th scaled derivative (k = 0: u_x, u_y, phi)."""
+        return self.q[k].to_numpy().astype(np.float64)
+
+    def set_q(self, q0: np.ndarray, q1: np.ndarray | None = None) -> None:
+        """Set displacements/rotations (and optionally q1 = velocity * dt); other orders zero."""
+        dtype = self._np_dtype(self.q[0])
+        for k, f in enumerate(self.q):
+            arr = np.zeros((self.n_polygons, 3))
+            if k == 0:
+                arr[:] = q0
+            elif k == 1 and q1 is not None:
+                arr[:] = q1
+            f.from_numpy(arr.astype(dtype))
+
+    def forces(self) -> np.ndarray:
+        """(N, 3) polygon forces and torques of the last :meth:`compute_forces`."""
+        return self.polygon_force.to_numpy().astype(np.float64)
+
+    def beam_end_forces(self) -> np.ndarray:
+        """(B, 2, 3) force/torque of each beam (or contact) on its ends i and j."""
+        B = self.model.n_beams
+        return np.stack([self.beam_force_i.to_numpy()[:B], self.beam_force_j.to_numpy()[:B]],
+                        axis=1).astype(np.float64)
+
+    def broken(self) -> tuple[np.ndarray, np.ndarray]:
+        """(broken_at, broken_step) of every beam."""
+        B = self.model.n_beams
+        return self.beam_broken_at.to_numpy()[:B], self.beam_broken_step.to_numpy()[:B].astype(np.int64)
+
+    def set_intact(self, intact: np.ndarray) -> None:
+        arr = np.zeros(self.beam_intact.shape[0], np.int32)
+        arr[: len(intact)] = intact
+        self.beam_intact.from_numpy(arr)
+
+    def kinetic_energy(self) -> np.ndarray:
+        """(S,) kinetic energy of each sample [erg] (summed in numpy: deterministic)."""
+        v = self.get_q(1) / self.dt
+        m = self.model
+        ke = 0.5 * (m.polygon_mass * (v[:, 0] ** 2 + v[:, 1] ** 2) + m.polygon_inertia * v[:, 2] ** 2)
+        return np.array([ke[m.polygon_offset[s]:m.polygon_offset[s + 1]].sum() for s in range(m.n_samples)])
+
+    def broken_counts(self) -> np.ndarray:
+        return self.sample_broken.to_numpy().astype(np.int64)
+
+    def bad_samples(self, max_disp: float) -> np.ndarray:
+        self.check_state(max_disp)
+        return np.nonzero(self.sample_bad.to_numpy())[0]

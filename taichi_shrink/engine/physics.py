@@ -1,0 +1,184 @@
+"""The mechanics of MODEL.md §2–4 as Taichi functions, one per equation group.
+
+Every function works on one beam (or one pair of polygons) and returns values; the
+kernels in :mod:`taichi_shrink.engine.engine` call them in parallel loops. Generalised
+coordinates of a polygon are ``q = (u_x, u_y, phi)``: the displacement of its centroid
+from r^0 [cm] and its rotation [rad]. Forces are returned as ``(F_x, F_y, M)`` [dyn, dyn cm].
+"""
+
+
+import taichi as ti
+
+MAX_VERTS = 16          #: most vertices of one polygon (Voronoi cells here have <= 12)
+MAX_CLIP = 2 * MAX_VERTS  #: most vertices of the intersection of two polygons
+
+
+@ti.func
+def cross2(a, b):
+    return a[0] * b[1] - a[1] * b[0]
+
+
+@ti.func
+def beam_kinematics(d0, qi, qj, l0, eps):
+    """Corotational kinematics of a beam (MODEL §2).
+
+    d0: initial chord r_j^0 - r_i^0 [cm]; qi, qj: (u_x, u_y, phi) of the two polygons.
+    Returns the unit chord n, the current length ell = |r_j - r_i| [cm], the natural
+    length l = l0 (1 - eps) [cm] and the bending angles Theta^i = phi_i - alpha,
+    Theta^j = phi_j - alpha [rad], alpha being the chord rotation.
+    """
+    d = d0 + ti.Vector([qj[0] - qi[0], qj[1] - qi[1]])
+    ell = d.norm()
+    n = d / ell
+    alpha = ti.atan2(cross2(d0, d), d0.dot(d))
+    l = l0 * (1.0 - eps)
+    return n, ell, l, qi[2] - alpha, qj[2] - alpha
+
+
+@ti.func
+def timoshenko_beam(n, ell, l, theta_i, theta_j, D_b, beta, d):
+    """Force and torque of an intact beam on its two polygons (MODEL §2).
+
+    In the chord frame u_t^j - u_t^i = 0, so
+      F_n = D_b (ell - l)                       along n (a stretched beam pulls i to j)
+      F_t = -(beta l / 2) (Theta^i + Theta^j)   along t = z x n
+      M^i = -(beta l / 2) l Theta^j + d l^2 (Theta^j - Theta^i)
+      M^j = -(beta l / 2) l Theta^i + d l^2 (Theta^i - Theta^j)
+    The force on j is the opposite of the force on i.
+    Returns (f_i, f_j) as 3-vectors (F_x, F_y, M).
+    """
+    t = ti.Vector([-n[1], n[0]])
+    f_n = D_b * (ell - l)
+    f_t = -(beta * l / 2.0) * (theta_i + theta_j)
+    m_i = -(beta * l / 2.0) * l * theta_j + d * l * l * (theta_j - theta_i)
+    m_j = -(beta * l / 2.0) * l * theta_i + d * l * l * (theta_i - theta_j)
+    f = f_n * n + f_t * t
+    return ti.Vector([f[0], f[1], m_i]), ti.Vector([-f[0], -f[1], m_j])
+
+
+@ti.func
+def breaking_criterion(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, tension_only: ti.template()):
+    """Left-hand side of the breaking rule (MODEL §4):
+    (eps_b / eps_th)^2 + max(|Theta^i|, |Theta^j|) / Theta_th, with eps_b = (ell - l) / l;
+    with ``tension_only`` a compressed beam counts eps_b = 0. Returns (criterion, eps_b)."""
+    eps_b = (ell - l) / l
+    e = eps_b
+    if ti.static(tension_only):
+        e = ti.max(eps_b, 0.0)
+    return e * e * inv_eps_th2 + ti.max(ti.abs(theta_i), ti.abs(theta_j)) * inv_theta_th, eps_b
+
+
+@ti.func
+def rotate(v, phi):
+    c, s = ti.cos(phi), ti.sin(phi)
+    return ti.Vector([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+@ti.func
+def _segment_cut(p, q, a, b):
+    """Point where segment p-q crosses the line through a, b."""
+    e = b - a
+    sp = cross2(e, p - a)
+    sq = cross2(e, q - a)
+    return p + (sp / (sp - sq)) * (q - p)
+
+
+@ti.func
+def overlap_polygon(P, n_p, Q, n_q):
+    """Intersection of two convex counter-clockwise polygons (Sutherland–Hodgman).
+
+    P, Q: MAX_VERTS x 2 vertex matrices with n_p, n_q vertices used.
+    Returns (area [cm^2], centroid [cm]) of the intersection (area 0 if disjoint).
+    """
+    buf = ti.Matrix.zero(float, MAX_CLIP, 2)
+    for k in range(n_p):
+        buf[k, 0] = P[k, 0]
+        buf[k, 1] = P[k, 1]
+    m = n_p
+    for e in range(n_q):
+        if m > 0:
+            a = ti.Vector([Q[e, 0], Q[e, 1]])
+            e1 = (e + 1) % n_q
+            b = ti.Vector([Q[e1, 0], Q[e1, 1]])
+            out = ti.Matrix.zero(float, MAX_CLIP, 2)
+            mo = 0
+            for i in range(m):
+                ip = (i + m - 1) % m
+                cur = ti.Vector([buf[i, 0], buf[i, 1]])
+                prev = ti.Vector([buf[ip, 0], buf[ip, 1]])
+                cin = cross2(b - a, cur - a) >= 0.0
+                pin = cross2(b - a, prev - a) >= 0.0
+                if cin:
+                    if not pin and mo < MAX_CLIP:
+                        x = _segment_cut(prev, cur, a, b)
+                        out[mo, 0] = x[0]
+                        out[mo, 1] = x[1]
+                        mo += 1
+                    if mo < MAX_CLIP:
+                        out[mo, 0] = cur[0]
+                        out[mo, 1] = cur[1]
+                        mo += 1
+                elif pin and mo < MAX_CLIP:
+                    x = _segment_cut(prev, cur, a, b)
+                    out[mo, 0] = x[0]
+                    out[mo, 1] = x[1]
+                    mo += 1
+            buf = out
+            m = mo
+    area = 0.0
+    cx = 0.0
+    cy = 0.0
+    if m >= 3:
+        ox, oy = buf[0, 0], buf[0, 1]
+        for k in range(m):
+            k1 = (k + 1) % m
+            x0, y0 = buf[k, 0] - ox, buf[k, 1] - oy
+            x1, y1 = buf[k1, 0] - ox, buf[k1, 1] - oy
+            c = x0 * y1 - x1 * y0
+            area += c
+            cx += (x0 + x1) * c
+            cy += (y0 + y1) * c
+        area *= 0.5
+        if area > 0.0:
+            cx = cx / (6.0 * area) + ox
+            cy = cy / (6.0 * area) + oy
+        else:
+            area = 0.0
+    return area, ti.Vector([cx, cy])
+
+
+@ti.func
+def boundary_crossings(P, n_p, Q, n_q):
+    """The points where the boundaries of P and Q cross (the ends of the contact line).
+
+    Returns (count, p1, p2); with more than two crossings p2 is the one farthest from p1.
+    """
+    p1 = ti.Vector([0.0, 0.0])
+    p2 = ti.Vector([0.0, 0.0])
+    count = 0
+    best = -1.0
+    for i in range(n_p):
+        i1 = (i + 1) % n_p
+        a = ti.Vector([P[i, 0], P[i, 1]])
+        b = ti.Vector([P[i1, 0], P[i1, 1]])
+        for j in range(n_q):
+            j1 = (j + 1) % n_q
+            c = ti.Vector([Q[j, 0], Q[j, 1]])
+            d = ti.Vector([Q[j1, 0], Q[j1, 1]])
+            r = b - a
+            s = d - c
+            den = cross2(r, s)
+            if den != 0.0:
+                t = cross2(c - a, s) / den
+                u = cross2(c - a, r) / den
+                if 0.0 <= t and t < 1.0 and 0.0 <= u and u < 1.0:
+                    x = a + t * r
+                    if count == 0:
+                        p1 = x
+                    else:
+                        dist = (x - p1).norm_sqr()
+                        if dist > best:
+                            best = dist
+                            p2 = x
+                    count += 1
+    return count, p1, p2

@@ -1,0 +1,333 @@
+"""Runs: load the layer, drive the strain, record the history, write run files.
+
+Two loading protocols (MODEL §5):
+
+``rate``
+    the imposed strain rises linearly, eps_n = n * strain_rate * dt at step n;
+``relax``
+    the strain is raised in steps of ``relax_step``; after each, the layer relaxes at
+    fixed strain until its kinetic energy falls below the tolerance. This is the
+    rate-independent reference of the quasi-static study.
+
+:func:`simulate` runs one sample; :func:`simulate_batch` runs several samples (other
+seeds, other delta) as one system, which gives each sample the same result as running
+it alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any, Iterable, Protocol, Sequence
+
+import numpy as np
+
+from .engine import Engine, SampleSpec, assemble
+from .errors import NumericalInstabilityError, ParameterError
+from .lattice import Lattice, build_lattice, draw_thresholds
+from .params import Params
+from .runfile import RunData, check_writable, versions, write_run
+from .runtime import current, init
+
+__all__ = ["Simulation", "RunResult", "simulate", "simulate_batch", "Observer"]
+
+log = logging.getLogger(__name__)
+
+
+class Observer(Protocol):
+    """Something that wants the state at chosen strains (a movie, PNG stills)."""
+
+    def next_strain(self) -> float: ...
+    def update(self, state: Any) -> None: ...
+    def close(self) -> None: ...
+
+
+@dataclass
+class RunResult:
+    """The outcome of one sample: its run data and timing (not written to the file)."""
+
+    data: RunData
+    steps: int
+    wall_time: float
+    path: Path | None = None
+
+    @property
+    def broken_at(self) -> np.ndarray:
+        return self.data.beams["broken_at"]
+
+    @property
+    def onset_strain(self) -> float:
+        """Strain of the first beam break (NaN if none broke)."""
+        b = self.broken_at
+        return float(np.nanmin(b)) if np.isfinite(b).any() else math.nan
+
+    @property
+    def broken_fraction(self) -> float:
+        return float(np.isfinite(self.broken_at).mean()) if self.broken_at.size else 0.0
+
+
+def _first_step_at(target: float, per_step: float) -> int:
+    """Smallest n with n * per_step >= target."""
+    n = max(int(math.ceil(target / per_step)), 0)
+    while n > 0 and (n - 1) * per_step >= target:
+        n -= 1
+    while n * per_step < target:
+        n += 1
+    return n
+
+
+class Simulation:
+    """A batch of samples ready to run.
+
+    Parameters
+    ----------
+    params : one :class:`Params` or a list (one per sample; they must share the loading
+        and numerics parameters, see :data:`taichi_shrink.engine.BATCH_SHARED`).
+    lattices : optional prebuilt lattices (default: built from each sample's parameters).
+    serial : force the serial (True) or parallel (False) kernel mode; default by size.
+    """
+
+    def __init__(self, params: Params | Sequence[Params], lattices: Sequence[Lattice] | None = None,
+                 *, serial: bool | None = None) -> None:
+        plist = [params] if isinstance(params, Params) else list(params)
+        if not plist:
+            raise ParameterError("a batch needs at least one sample")
+        self.params = plist
+        p0 = plist[0]
+        if current() is None:
+            init(p0.arch, p0.threads, p0.precision)
+        elif current()["precision"] != p0.precision:
+            raise ParameterError(
+                f"parameter 'precision' = {p0.precision!r} differs from the running Taichi runtime "
+                f"({current()['precision']!r}); call taichi_shrink.init(precision={p0.precision!r}) first")
+        self.lattices = list(lattices) if lattices is not None else [build_lattice(p) for p in plist]
+        self.specs = []
+        for p, lat in zip(plist, self.lattices):
+            eps_th, theta_th = draw_thresholds(lat.n_beams, p)
+            self.specs.append(SampleSpec(p, lat, eps_th, theta_th))
+        self.model = assemble(self.specs)
+        self.engine = Engine(self.model, p0.dt, p0.integrator, p0.tension_only, p0.contacts, serial=serial)
+        w = self.model.omega_max() * p0.dt
+        if w > 0.5:
+            log.warning("omega_max * dt = %.2f exceeds 0.5 (bound); the integration may be unstable: "
+                        "reduce dt (now %g s)", w, p0.dt)
+        self.n = 0           #: time steps done
+        self.strain = 0.0    #: imposed strain now
+
+    # ----------------------------------------------------------------- state
+    def sample_state(self, s: int = 0) -> SimpleNamespace:
+        """State of sample ``s`` as numpy arrays (displacement (N,2) [cm], rotation (N,)
+        [rad], broken (B,) bool, beam_strain (B,) NaN where broken, broken_fraction)."""
+        m = self.model
+        a, b = m.polygon_offset[s], m.polygon_offset[s + 1]
+        c, d = m.beam_offset[s], m.beam_offset[s + 1]
+        q = self.engine.get_q(0)[a:b]
+        eps_b, theta = self.engine.measure(self.strain)
+        broken_at, _ = self.engine.broken()
+        broken = np.isfinite(broken_at[c:d])
+        bs = np.where(broken, np.nan, eps_b[c:d])
+        return SimpleNamespace(strain=self.strain, step=self.n, displacement=q[:, :2].copy(),
+                               rotation=q[:, 2].copy(), broken=broken, beam_strain=bs,
+                               beam_theta=np.where(broken, np.nan, theta[c:d]),
+                               broken_fraction=float(broken.mean()) if broken.size else 0.0)
+
+    def _check(self) -> None:
+        bad = self.engine.bad_samples(self.params[0].max_displacement)
+        if bad.size:
+            s = int(bad[0])
+            p = self.params[s]
+            q = self.engine.get_q(0)[self.model.polygon_offset[s]:self.model.polygon_offset[s + 1]]
+            finite = np.all(np.isfinite(q))
+            what = ("non-finite displacements" if not finite else
+                    f"a displacement of {np.hypot(q[:, 0], q[:, 1]).max():.3g} l (limit max_displacement = "
+                    f"{p.max_displacement:g} l) or a rotation beyond 1 rad")
+            gamma = float(self.model.polygon_gamma[self.model.polygon_offset[s]])
+            raise NumericalInstabilityError(
+                f"numerical instability at strain {self.strain:.6g} (step {self.n}) in the sample with "
+                f"seed={p.seed}, delta={p.delta:g}: {what}. Likely cause: the time step dt = {p.dt:g} s is "
+                f"too large (omega_max*dt <= {self.model.omega_max() * p.dt:.2f}; the Gear integrator needs "
+                f"<~ 0.3) or the damping is off (zeta = {p.zeta:g}, gamma*dt = {gamma * p.dt:.2g}). "
+                f"Reduce dt or check zeta; nothing was written.")
+
+    # ----------------------------------------------------------------- run
+    def run(self, until: float | None = None, *, observers: Iterable[Observer] = (),
+            snapshot_at: Sequence[float] = (), progress: bool = False) -> list[RunResult]:
+        """Load the layer to strain ``until`` (default: the ``until`` parameter).
+
+        ``observers`` get the state of sample 0 at the strains they ask for;
+        ``snapshot_at`` strains store the full state (every sample) in the run files.
+        """
+        p0 = self.params[0]
+        until = p0.until if until is None else float(until)
+        if not (0 < until <= 0.5):
+            raise ParameterError(f"parameter 'until' = {until!r} is out of range; allowed: 0 < until <= 0.5")
+        snaps = sorted(float(x) for x in snapshot_at)
+        for x in snaps:
+            if not (0 <= x <= until):
+                raise ParameterError(f"snapshot strain {x:g} is outside the run; allowed: 0 <= strain <= until = {until:g}")
+        observers = list(observers)
+        S = self.model.n_samples
+        hist: list[list] = []
+        snap_rows: list[tuple[float, list[SimpleNamespace]]] = []
+        t_start = time.perf_counter()
+
+        def record() -> None:
+            ke = self.engine.kinetic_energy()
+            br = self.engine.broken_counts()
+            hist.append([self.n, self.n * p0.dt, self.strain, br, ke])
+
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        prog = Progress(TextColumn("[bold]strain[/] {task.fields[strain]:.5f}"), BarColumn(),
+                        TextColumn("broken {task.fields[broken]:.4f}"),
+                        TextColumn("{task.fields[speed]:.3g} beam-steps/s"), TimeRemainingColumn(),
+                        disable=not progress, transient=False)
+        task = prog.add_task("run", total=until, strain=0.0, broken=0.0, speed=0.0)
+        nb_total = max(self.model.n_beams, 1)
+        next_record = 0.0
+        steps_at_t0 = self.n
+        with prog:
+            def after_chunk() -> None:
+                nonlocal next_record
+                self._check()
+                while next_record <= self.strain + 1e-15:
+                    next_record += p0.record_every
+                for obs in observers:
+                    while obs.next_strain() <= self.strain:
+                        obs.update(self.sample_state(0))
+                while snaps and snaps[0] <= self.strain:
+                    snaps.pop(0)
+                    snap_rows.append((self.strain, [self.sample_state(s) for s in range(S)]))
+                el = time.perf_counter() - t_start
+                prog.update(task, completed=self.strain, strain=self.strain,
+                            broken=self.engine.broken_counts().sum() / nb_total,
+                            speed=(self.n - steps_at_t0) * self.model.n_beams / max(el, 1e-9))
+
+            record()
+            next_record = p0.record_every
+            after_chunk()
+            if p0.protocol == "rate":
+                self._run_rate(until, observers, snaps, lambda: next_record, record, after_chunk)
+            else:
+                self._run_relax(until, record, after_chunk, lambda: next_record)
+            if not hist or hist[-1][0] != self.n:
+                record()
+        for obs in observers:
+            obs.close()
+        wall = time.perf_counter() - t_start
+        return self._results(hist, snap_rows, wall)
+
+    def _run_rate(self, until, observers, snaps, next_record_fn, record, after_chunk) -> None:
+        p0 = self.params[0]
+        per_step = p0.strain_rate * p0.dt
+        n_final = _first_step_at(until, per_step)
+        while self.n < n_final:
+            targets = [n_final, self.n + p0.check_every, _first_step_at(next_record_fn(), per_step)]
+            targets += [_first_step_at(o.next_strain(), per_step) for o in observers
+                        if math.isfinite(o.next_strain())]
+            if snaps:
+                targets.append(_first_step_at(snaps[0], per_step))
+            n_to = max(min(targets), self.n + 1)
+            self.engine.advance(self.n, n_to - self.n, per_step, 0.0)
+            self.n = n_to
+            self.strain = self.n * per_step
+            if self.strain >= next_record_fn() - 1e-15:
+                record()
+            after_chunk()
+
+    def _run_relax(self, until, record, after_chunk, next_record_fn) -> None:
+        p0 = self.params[0]
+        n_inc = int(math.ceil(until / p0.relax_step - 1e-9))
+        free = [int(self.model.polygon_free[self.model.polygon_offset[s]:self.model.polygon_offset[s + 1]].sum())
+                for s in range(self.model.n_samples)]
+        tol = np.array([p0.relax_tol * max(f, 1) * p.D_s * p0.relax_step ** 2 / 2.0
+                        for f, p in zip(free, self.params)])
+        for k in range(1, n_inc + 1):
+            self.strain = min(k * p0.relax_step, until)
+            spent = 0
+            while True:
+                count = min(p0.check_every, p0.relax_max_steps - spent)
+                self.engine.advance(self.n, count, 0.0, self.strain)
+                self.n += count
+                spent += count
+                self._check()
+                ke = self.engine.kinetic_energy()
+                if np.all(ke < tol) and spent >= 2 * p0.check_every:
+                    break
+                if spent >= p0.relax_max_steps:
+                    log.warning("strain %.5g: not relaxed after relax_max_steps = %d steps (kinetic energy %.3g erg)",
+                                self.strain, p0.relax_max_steps, float(ke.max()))
+                    break
+            if self.strain >= next_record_fn() - 1e-12 or k == n_inc:
+                record()
+            after_chunk()
+
+    def _results(self, hist, snap_rows, wall) -> list[RunResult]:
+        m = self.model
+        broken_at, broken_step = self.engine.broken()
+        ver = versions()
+        out = []
+        steps = np.array([h[0] for h in hist], dtype=np.int64)
+        for s, spec in enumerate(self.specs):
+            lat, p = spec.lattice, spec.params
+            c, d = m.beam_offset[s], m.beam_offset[s + 1]
+            a, b = m.polygon_offset[s], m.polygon_offset[s + 1]
+            nb = max(lat.n_beams, 1)
+            broken = np.array([h[3][s] for h in hist], dtype=np.int64)
+            params_json = p.to_dict(physical_only=True) | ver
+            if p.seeds is not None:
+                params_json["seeds"] = str(p.seeds)
+            history = {"step": steps, "time": np.array([h[1] for h in hist]),
+                       "strain": np.array([h[2] for h in hist]), "broken": broken,
+                       "broken_fraction": broken / nb,
+                       "kinetic_energy": np.array([h[4][s] for h in hist])}
+            snapshots = {}
+            if snap_rows:
+                snapshots = {"strain": np.array([r[0] for r in snap_rows]),
+                             "displacement": np.stack([r[1][s].displacement for r in snap_rows]),
+                             "rotation": np.stack([r[1][s].rotation for r in snap_rows]),
+                             "beam_strain": np.stack([r[1][s].beam_strain for r in snap_rows])}
+            data = RunData(
+                params=params_json,
+                lattice={"seeds": lat.seeds, "area": lat.polygon_area, "centroid": lat.polygon_centroid,
+                         "mass": m.polygon_mass[a:b], "inertia": m.polygon_inertia[a:b],
+                         "radius": lat.polygon_radius, "boundary": lat.polygon_boundary,
+                         "vert_offset": lat.polygon_vert_offset, "verts": lat.polygon_verts},
+                beams={"i": lat.beam_i, "j": lat.beam_j, "edge": lat.beam_edge, "l0": lat.beam_l0,
+                       "eps_th": spec.eps_th, "theta_th": spec.theta_th,
+                       "broken_at": broken_at[c:d].astype(np.float64),
+                       "broken_step": broken_step[c:d].astype(np.int64)},
+                history=history, snapshots=snapshots,
+                attrs={"arch": p.arch, "final_strain": float(self.strain), "steps": int(self.n)})
+            out.append(RunResult(data=data, steps=self.n, wall_time=wall))
+        return out
+
+
+def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] | None = None, *,
+                   observers: Iterable[Observer] = (), snapshot_at: Sequence[float] = (),
+                   progress: bool = False, serial: bool | None = None) -> list[RunResult]:
+    """Run several samples as one system; write each to its run file (if given)."""
+    outs = list(outs) if outs is not None else [None] * len(params)
+    if len(outs) != len(params):
+        raise ParameterError(f"{len(params)} samples but {len(outs)} output files")
+    for o in outs:
+        if o is not None:
+            check_writable(o, "run file")
+    sim = Simulation(list(params), serial=serial)
+    results = sim.run(observers=observers, snapshot_at=snapshot_at, progress=progress)
+    for r, o in zip(results, outs):
+        if o is not None:
+            r.path = write_run(o, r.data)
+            r.data.path = str(r.path)
+    return results
+
+
+def simulate(params: Params, out: str | Path | None = None, *, observers: Iterable[Observer] = (),
+             snapshot_at: Sequence[float] = (), progress: bool = False,
+             serial: bool | None = None) -> RunResult:
+    """Run one sample (a batch of one) and write its run file to ``out`` (if given)."""
+    return simulate_batch([params], [out], observers=observers, snapshot_at=snapshot_at,
+                          progress=progress, serial=serial)[0]

@@ -1,0 +1,130 @@
+"""Runs end to end: the run file, determinism, batching, protocols, instability."""
+
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+import taichi_shrink as ts
+from taichi_shrink import NumericalInstabilityError, Params
+from taichi_shrink.simulation import simulate, simulate_batch
+
+SMALL = dict(L=8, until=0.032, record_every=1e-3)
+
+
+@pytest.fixture(scope="module")
+def run_file(ti_f64, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "r.h5"
+    res = simulate(Params(**SMALL, delta=0.3, seed=5), out, snapshot_at=[0.01, 0.03])
+    return out, res
+
+
+def test_run_file_layout_readable_with_h5py(run_file):
+    out, res = run_file
+    with h5py.File(out, "r") as f:
+        params = json.loads(f.attrs["params"])
+        assert params["delta"] == 0.3 and params["seed"] == 5 and params["L"] == 8
+        for key in ("taichi_shrink_version", "taichi_version", "numpy_version"):
+            assert params[key]
+        n = f["lattice/area"].shape[0]
+        b = f["beams/i"].shape[0]
+        assert n == 64 and f["lattice/seeds"].shape == (n, 2) and f["lattice/boundary"].dtype == bool
+        assert f["beams/j"].shape == (b,) and f["beams/broken_at"].shape == (b,)
+        broken_at, step = f["beams/broken_at"][()], f["beams/broken_step"][()]
+        assert np.array_equal(np.isfinite(broken_at), step >= 0)
+        assert np.isfinite(broken_at).any() and (~np.isfinite(broken_at)).any()
+        h = f["history"]
+        strain = h["strain"][()]
+        assert strain[0] == 0 and abs(strain[-1] - 0.032) < 1e-5 and np.all(np.diff(strain) > 0)
+        assert np.all(np.diff(h["broken_fraction"][()]) >= 0)
+        # broken fraction in the history agrees with broken_at
+        for e, nb in zip(strain, h["broken_fraction"][()]):
+            assert nb == pytest.approx((broken_at <= e).sum() / b)
+        assert h["kinetic_energy"].shape == strain.shape
+        s = f["snapshots"]
+        assert s["displacement"].shape == (2, n, 2) and s["beam_strain"].shape == (2, b)
+        assert abs(s["strain"][0] - 0.01) < 1e-5
+        # no temporary file left beside the run file
+    assert [p.name for p in out.parent.iterdir()] == ["r.h5"]
+
+
+def test_same_seed_same_result_other_seed_differs(ti_f64, run_file):
+    _, res = run_file
+    again = simulate(Params(**SMALL, delta=0.3, seed=5))
+    np.testing.assert_array_equal(res.broken_at, again.broken_at)
+    other = simulate(Params(**SMALL, delta=0.3, seed=6))
+    assert not np.array_equal(np.isnan(res.broken_at[:50]), np.isnan(other.broken_at[:50])) or \
+        not np.allclose(np.nan_to_num(res.broken_at[:50]), np.nan_to_num(other.broken_at[:50]))
+
+
+def test_batch_equals_each_sample_alone(ti_f64):
+    ps = [Params(**SMALL, delta=d, seed=s) for d, s in ((0.0, 1), (0.5, 2), (0.9, 3))]
+    batch = simulate_batch(ps, serial=True)
+    for p, r in zip(ps, batch):
+        alone = simulate(p, serial=True)
+        np.testing.assert_array_equal(r.broken_at, alone.broken_at)
+        np.testing.assert_array_equal(r.data.history["kinetic_energy"], alone.data.history["kinetic_energy"])
+
+
+def test_parallel_and_serial_kernels_agree(ti_f64):
+    p = Params(**SMALL, delta=0.5, seed=2)
+    a = simulate(p, serial=True)
+    b = simulate(p, serial=False)
+    np.testing.assert_array_equal(a.broken_at, b.broken_at)
+
+
+_SCRIPT = """
+import sys, taichi_shrink as ts
+ts.init(threads=int(sys.argv[1]))
+ts.simulate(ts.Params(L=8, until=0.03, delta=0.4, seed=3), sys.argv[2], serial=sys.argv[3] == "serial")
+"""
+
+
+@pytest.mark.parametrize("mode", ["serial", "parallel"])
+def test_bit_identical_run_file_on_1_and_2_threads(tmp_path, mode):
+    files = []
+    for threads in (1, 2):
+        out = tmp_path / f"t{threads}.h5"
+        subprocess.run([sys.executable, "-c", _SCRIPT, str(threads), str(out), mode], check=True,
+                       capture_output=True)
+        files.append(out.read_bytes())
+    assert files[0] == files[1]
+
+
+def test_instability_stops_with_a_clear_error(ti_f64, tmp_path):
+    out = tmp_path / "blow.h5"
+    with pytest.raises(NumericalInstabilityError) as exc:
+        simulate(Params(L=6, until=0.01, dt=2e-4), out)
+    msg = str(exc.value)
+    assert "instability" in msg and "dt" in msg and "zeta" in msg
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_verlet_and_relax_agree_with_gear_rate(ti_f64):
+    base = dict(L=8, until=0.026, delta=0.0, seed=4)
+    gear = simulate(Params(**base, strain_rate=0.5))
+    verlet = simulate(Params(**base, strain_rate=0.5, integrator="verlet"))
+    relax = simulate(Params(**base, protocol="relax", relax_step=1e-4))
+    assert np.isfinite(gear.onset_strain)
+    assert verlet.onset_strain == pytest.approx(gear.onset_strain, rel=2e-3)
+    # the relax protocol resolves the onset to one strain increment
+    assert abs(relax.onset_strain - gear.onset_strain) <= 1.5e-4
+    assert relax.data.history["kinetic_energy"][-1] < gear.data.history["kinetic_energy"][-1] * 10
+
+
+def test_f32_run_close_to_f64(ti_f64):
+    code = ("import taichi_shrink as ts; ts.init(precision='f32');"
+            "r = ts.simulate(ts.Params(L=8, until=0.026, seed=4, precision='f32')); print(repr(r.onset_strain))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    f32 = float(out.strip().splitlines()[-1])
+    f64 = simulate(Params(L=8, until=0.026, seed=4)).onset_strain
+    assert f32 == pytest.approx(f64, rel=1e-3)
+
+
+def test_no_taichi_init_at_import():
+    code = "import taichi_shrink, taichi_shrink.simulation, taichi_shrink.engine; import taichi_shrink.runtime as r; print(r.current())"
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    assert out.strip().splitlines()[-1] == "None"
