@@ -155,11 +155,17 @@ class Simulation:
 
     # ----------------------------------------------------------------- run
     def run(self, until: float | None = None, *, observers: Iterable[Observer] = (),
-            snapshot_at: Sequence[float] = (), progress: bool = False) -> list[RunResult]:
+            snapshot_at: Sequence[float] = (), progress: bool = False,
+            checkpoint: str | Path | None = None, checkpoint_every: float | None = None,
+            resume: bool = False) -> list[RunResult]:
         """Load the layer to strain ``until`` (default: the ``until`` parameter).
 
         ``observers`` get the state of sample 0 at the strains they ask for;
         ``snapshot_at`` strains store the full state (every sample) in the run files.
+        With ``checkpoint``, the whole state is saved there (atomically) every
+        ``checkpoint_every`` of strain (default until/10); with ``resume`` a run
+        continues from that file if it exists, with a result bit-identical to an
+        uninterrupted run. The checkpoint is removed when the run completes.
         """
         p0 = self.params[0]
         until = p0.until if until is None else float(until)
@@ -169,83 +175,105 @@ class Simulation:
         for x in snaps:
             if not (0 <= x <= until):
                 raise ParameterError(f"snapshot strain {x:g} is outside the run; allowed: 0 <= strain <= until = {until:g}")
-        observers = list(observers)
-        S = self.model.n_samples
-        hist: list[list] = []
-        snap_rows: list[tuple[float, list[SimpleNamespace]]] = []
+        if checkpoint_every is not None and not checkpoint_every > 0:
+            raise ParameterError(f"option 'checkpoint_every' = {checkpoint_every!r} must be a positive strain interval")
+        self._until = until
+        self._observers = list(observers)
+        self._ckpt = Path(checkpoint) if checkpoint is not None else None
+        self._ckpt_every = checkpoint_every or until / 10.0
+        rs = self._rs = SimpleNamespace(hist=[], snap_rows=[], snaps=snaps, next_record=0.0, rec_k=0,
+                                        next_ckpt=self._ckpt_every, relax_k=0)
+        # strains reached in the relax protocol are k * relax_step: compare with a tolerance
+        self._tol = 1e-12 if p0.protocol == "relax" else 0.0
+        if resume and self._ckpt is not None and self._ckpt.exists():
+            self._load_checkpoint(self._ckpt)
         t_start = time.perf_counter()
-
-        def record() -> None:
-            ke = self.engine.kinetic_energy()
-            br = self.engine.broken_counts()
-            hist.append([self.n, self.n * p0.dt, self.strain, br, ke])
+        steps_at_start = self.n
 
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
         prog = Progress(TextColumn("[bold]strain[/] {task.fields[strain]:.5f}"), BarColumn(),
                         TextColumn("broken {task.fields[broken]:.4f}"),
                         TextColumn("{task.fields[speed]:.3g} beam-steps/s"), TimeRemainingColumn(),
                         disable=not progress, transient=False)
-        task = prog.add_task("run", total=until, strain=0.0, broken=0.0, speed=0.0)
+        task = prog.add_task("run", total=until, strain=self.strain, broken=0.0, speed=0.0)
         nb_total = max(self.model.n_beams, 1)
-        next_record = 0.0
-        steps_at_t0 = self.n
-        with prog:
-            def after_chunk() -> None:
-                nonlocal next_record
-                self._check()
-                while next_record <= self.strain + 1e-15:
-                    next_record += p0.record_every
-                for obs in observers:
-                    while obs.next_strain() <= self.strain:
-                        obs.update(self.sample_state(0))
-                while snaps and snaps[0] <= self.strain:
-                    snaps.pop(0)
-                    snap_rows.append((self.strain, [self.sample_state(s) for s in range(S)]))
-                el = time.perf_counter() - t_start
-                prog.update(task, completed=self.strain, strain=self.strain,
-                            broken=self.engine.broken_counts().sum() / nb_total,
-                            speed=(self.n - steps_at_t0) * self.model.n_beams / max(el, 1e-9))
 
-            record()
-            next_record = p0.record_every
-            after_chunk()
+        def show() -> None:
+            el = time.perf_counter() - t_start
+            prog.update(task, completed=self.strain, strain=self.strain,
+                        broken=self.engine.broken_counts().sum() / nb_total,
+                        speed=(self.n - steps_at_start) * self.model.n_beams / max(el, 1e-9))
+
+        with prog:
+            if not rs.hist:
+                self._record()
+                self._after_chunk()
             if p0.protocol == "rate":
-                self._run_rate(until, observers, snaps, lambda: next_record, record, after_chunk)
+                self._run_rate(until, show)
             else:
-                self._run_relax(until, record, after_chunk, lambda: next_record)
-            if not hist or hist[-1][0] != self.n:
-                record()
-        for obs in observers:
+                self._run_relax(until, show)
+            if rs.hist[-1][0] != self.n:
+                self._record()
+        for obs in self._observers:
             obs.close()
         wall = time.perf_counter() - t_start
-        return self._results(hist, snap_rows, wall)
+        results = self._results(rs.hist, rs.snap_rows, wall)
+        if self._ckpt is not None and self._ckpt.exists():
+            self._ckpt.unlink()
+        return results
 
-    def _run_rate(self, until, observers, snaps, next_record_fn, record, after_chunk) -> None:
-        p0 = self.params[0]
+    def _record(self) -> None:
+        """One history row: step, time, strain, broken count and kinetic energy per sample."""
+        self._rs.hist.append([self.n, self.n * self.params[0].dt, self.strain,
+                              self.engine.broken_counts(), self.engine.kinetic_energy()])
+
+    def _after_chunk(self) -> None:
+        rs = self._rs
+        self._check()
+        while rs.next_record <= self.strain + self._tol:
+            rs.rec_k += 1
+            rs.next_record = rs.rec_k * self.params[0].record_every
+        for obs in self._observers:
+            while obs.next_strain() <= self.strain:
+                obs.update(self.sample_state(0))
+        while rs.snaps and rs.snaps[0] <= self.strain + self._tol:
+            rs.snaps.pop(0)
+            rs.snap_rows.append((self.strain, [self.sample_state(s) for s in range(self.model.n_samples)]))
+        if self._ckpt is not None and self.strain >= rs.next_ckpt - self._tol and self.strain < self._until:
+            self._save_checkpoint(self._ckpt)
+            while rs.next_ckpt <= self.strain + self._tol:
+                rs.next_ckpt += self._ckpt_every
+
+    def _run_rate(self, until: float, show) -> None:
+        p0, rs = self.params[0], self._rs
         per_step = p0.strain_rate * p0.dt
         n_final = _first_step_at(until, per_step)
         while self.n < n_final:
-            targets = [n_final, self.n + p0.check_every, _first_step_at(next_record_fn(), per_step)]
-            targets += [_first_step_at(o.next_strain(), per_step) for o in observers
+            targets = [n_final, self.n + p0.check_every, _first_step_at(rs.next_record, per_step)]
+            targets += [_first_step_at(o.next_strain(), per_step) for o in self._observers
                         if math.isfinite(o.next_strain())]
-            if snaps:
-                targets.append(_first_step_at(snaps[0], per_step))
+            if rs.snaps:
+                targets.append(_first_step_at(rs.snaps[0], per_step))
+            if self._ckpt is not None:
+                targets.append(_first_step_at(rs.next_ckpt, per_step))
             n_to = max(min(targets), self.n + 1)
             self.engine.advance(self.n, n_to - self.n, per_step, 0.0)
             self.n = n_to
             self.strain = self.n * per_step
-            if self.strain >= next_record_fn() - 1e-15:
-                record()
-            after_chunk()
+            if self.strain >= rs.next_record:
+                self._record()
+            self._after_chunk()
+            show()
 
-    def _run_relax(self, until, record, after_chunk, next_record_fn) -> None:
-        p0 = self.params[0]
+    def _run_relax(self, until: float, show) -> None:
+        p0, rs = self.params[0], self._rs
         n_inc = int(math.ceil(until / p0.relax_step - 1e-9))
-        free = [int(self.model.polygon_free[self.model.polygon_offset[s]:self.model.polygon_offset[s + 1]].sum())
-                for s in range(self.model.n_samples)]
+        m = self.model
+        free = [int(m.polygon_free[m.polygon_offset[s]:m.polygon_offset[s + 1]].sum()) for s in range(m.n_samples)]
         tol = np.array([p0.relax_tol * max(f, 1) * p.D_s * p0.relax_step ** 2 / 2.0
                         for f, p in zip(free, self.params)])
-        for k in range(1, n_inc + 1):
+        while rs.relax_k < n_inc:
+            k = rs.relax_k + 1
             self.strain = min(k * p0.relax_step, until)
             spent = 0
             while True:
@@ -261,9 +289,64 @@ class Simulation:
                     log.warning("strain %.5g: not relaxed after relax_max_steps = %d steps (kinetic energy %.3g erg)",
                                 self.strain, p0.relax_max_steps, float(ke.max()))
                     break
-            if self.strain >= next_record_fn() - 1e-12 or k == n_inc:
-                record()
-            after_chunk()
+            rs.relax_k = k
+            if self.strain >= rs.next_record - self._tol or k == n_inc:
+                self._record()
+            self._after_chunk()
+            show()
+
+    # ----------------------------------------------------------------- checkpoints
+    _STATE_FIELDS = ("beam_intact", "beam_broken_at", "beam_broken_step", "beam_eps_b", "beam_theta",
+                     "sample_broken")
+
+    def _save_checkpoint(self, path: Path) -> None:
+        """Write the whole evolving state to ``path`` (npz, temporary file + rename)."""
+        import os
+        import pickle
+        import tempfile
+        e, rs = self.engine, self._rs
+        arrays = {f"q{k}": f.to_numpy() for k, f in enumerate(e.q)}
+        arrays.update({name: getattr(e, name).to_numpy() for name in self._STATE_FIELDS})
+        meta = {"params": [p.to_json() for p in self.params], "n": self.n, "strain": self.strain,
+                "hist": rs.hist, "snap_rows": rs.snap_rows, "snaps": rs.snaps,
+                "next_record": rs.next_record, "rec_k": rs.rec_k, "next_ckpt": rs.next_ckpt, "relax_k": rs.relax_k,
+                "until": self._until}
+        arrays["meta"] = np.frombuffer(pickle.dumps(meta), dtype=np.uint8)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        log.debug("checkpoint at strain %.6g written to %s", self.strain, path)
+
+    def _load_checkpoint(self, path: Path) -> None:
+        import pickle
+        from .errors import InputFileError
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+            meta = pickle.loads(arrays.pop("meta").tobytes())
+        except Exception as exc:
+            raise InputFileError(f"checkpoint {str(path)!r} cannot be read: {exc}") from None
+        if meta["params"] != [p.to_json() for p in self.params] or meta["until"] != self._until:
+            raise InputFileError(f"checkpoint {str(path)!r} belongs to other parameters; remove it or "
+                                 f"run without resume")
+        e = self.engine
+        for k, f in enumerate(e.q):
+            f.from_numpy(arrays[f"q{k}"])
+        for name in self._STATE_FIELDS:
+            getattr(e, name).from_numpy(arrays[name])
+        self.n, self.strain = meta["n"], meta["strain"]
+        rs = self._rs
+        rs.hist, rs.snap_rows, rs.snaps = meta["hist"], meta["snap_rows"], meta["snaps"]
+        rs.next_record, rs.next_ckpt, rs.relax_k = meta["next_record"], meta["next_ckpt"], meta["relax_k"]
+        rs.rec_k = meta["rec_k"]
+        log.info("resuming from %s at strain %.6g (step %d)", path, self.strain, self.n)
 
     def _results(self, hist, snap_rows, wall) -> list[RunResult]:
         m = self.model
@@ -308,8 +391,13 @@ class Simulation:
 
 def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] | None = None, *,
                    observers: Iterable[Observer] = (), snapshot_at: Sequence[float] = (),
-                   progress: bool = False, serial: bool | None = None) -> list[RunResult]:
-    """Run several samples as one system; write each to its run file (if given)."""
+                   progress: bool = False, serial: bool | None = None,
+                   checkpoint: str | Path | None = None, checkpoint_every: float | None = None,
+                   resume: bool = False) -> list[RunResult]:
+    """Run several samples as one system; write each to its run file (if given).
+
+    ``checkpoint``, ``checkpoint_every`` (strain) and ``resume``: see :meth:`Simulation.run`.
+    """
     outs = list(outs) if outs is not None else [None] * len(params)
     if len(outs) != len(params):
         raise ParameterError(f"{len(params)} samples but {len(outs)} output files")
@@ -317,7 +405,8 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
         if o is not None:
             check_writable(o, "run file")
     sim = Simulation(list(params), serial=serial)
-    results = sim.run(observers=observers, snapshot_at=snapshot_at, progress=progress)
+    results = sim.run(observers=observers, snapshot_at=snapshot_at, progress=progress,
+                      checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
     for r, o in zip(results, outs):
         if o is not None:
             r.path = write_run(o, r.data)
@@ -327,7 +416,9 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
 
 def simulate(params: Params, out: str | Path | None = None, *, observers: Iterable[Observer] = (),
              snapshot_at: Sequence[float] = (), progress: bool = False,
-             serial: bool | None = None) -> RunResult:
+             serial: bool | None = None, checkpoint: str | Path | None = None,
+             checkpoint_every: float | None = None, resume: bool = False) -> RunResult:
     """Run one sample (a batch of one) and write its run file to ``out`` (if given)."""
     return simulate_batch([params], [out], observers=observers, snapshot_at=snapshot_at,
-                          progress=progress, serial=serial)[0]
+                          progress=progress, serial=serial, checkpoint=checkpoint,
+                          checkpoint_every=checkpoint_every, resume=resume)[0]

@@ -128,3 +128,39 @@ def test_no_taichi_init_at_import():
     code = "import taichi_shrink, taichi_shrink.simulation, taichi_shrink.engine; import taichi_shrink.runtime as r; print(r.current())"
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     assert out.strip().splitlines()[-1] == "None"
+
+
+class _Crash:
+    """An observer that kills the run at a chosen strain (as an interrupt would)."""
+
+    def __init__(self, at):
+        self.at = at
+
+    def next_strain(self):
+        return self.at
+
+    def update(self, state):
+        raise KeyboardInterrupt
+
+    def close(self):
+        pass
+
+
+@pytest.mark.parametrize("protocol", ["rate", "relax"])
+def test_checkpoint_resume_is_bit_identical(ti_f64, tmp_path, protocol):
+    p = Params(L=8, until=0.03, delta=0.5, seed=9, protocol=protocol, relax_step=5e-4)
+    ref = simulate(p)
+    ck = tmp_path / "run.ckpt"
+    with pytest.raises(KeyboardInterrupt):
+        simulate(p, checkpoint=ck, checkpoint_every=0.004, observers=[_Crash(0.021)])
+    assert ck.exists()
+    res = simulate(p, tmp_path / "r.h5", checkpoint=ck, checkpoint_every=0.004, resume=True)
+    np.testing.assert_array_equal(res.broken_at, ref.broken_at)
+    for k in ("strain", "broken", "kinetic_energy"):
+        np.testing.assert_array_equal(res.data.history[k], ref.data.history[k])
+    assert not ck.exists()
+    # a checkpoint of other parameters is refused
+    with pytest.raises(KeyboardInterrupt):
+        simulate(p, checkpoint=ck, checkpoint_every=0.004, observers=[_Crash(0.021)])
+    with pytest.raises(ts.InputFileError, match="other parameters"):
+        simulate(p.replace(seed=10), checkpoint=ck, resume=True)
