@@ -1,0 +1,68 @@
+"""The documented commands, end to end on tiny layers, and their one-line errors."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from taichi_shrink.cli import main
+
+
+def test_run_end_to_end_with_config_and_override(ti_f64, tmp_path, capsys):
+    cfg = tmp_path / "layer.toml"
+    cfg.write_text("L = 6\ndelta = 0.2\nuntil = 0.03\nseed = 4\n")
+    out = tmp_path / "r.h5"
+    rc = main(["run", "--config", str(cfg), "--delta", "0.6", "--out", str(out), "-q"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "onset strain" in text and "broken fraction" in text and "beam-steps/s" in text
+    with h5py.File(out) as f:
+        params = json.loads(f.attrs["params"])
+        assert params["delta"] == 0.6 and params["L"] == 6 and params["seed"] == 4
+        assert np.isfinite(f["beams/broken_at"][()]).any()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--delta", "1.5"], ["'delta'", "1.5", "0 <= delta <= 1"]),
+    (["--L", "-3"], ["'L'", "-3"]),
+    (["--E=-1e9"], ["'E'", "0 < E"]),
+    (["--dt", "0"], ["'dt'"]),
+    (["--seeds", "/no/such/seeds.npy"], ["seeds file", "/no/such/seeds.npy"]),
+    (["--snapshot-at", "0.2", "--until", "0.05"], ["--snapshot-at", "0.2", "until"]),
+])
+def test_bad_input_one_line_exit_2(ti_f64, tmp_path, capsys, argv, words):
+    rc = main(["run", "--L", "6", *argv, "--out", str(tmp_path / "r.h5"), "-q"] if "--L" not in argv
+              else ["run", *argv, "--out", str(tmp_path / "r.h5"), "-q"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+    assert not (tmp_path / "r.h5").exists()
+
+
+def test_unknown_config_key_and_unwritable_output(ti_f64, tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("L = 6\nstiffness = 2\n")
+    assert main(["run", "--config", str(cfg), "--out", str(tmp_path / "r.h5")]) == 2
+    err = capsys.readouterr().err
+    assert "'stiffness'" in err and "known parameters" in err
+    assert main(["run", "--L", "6", "--out", "/proc/no/r.h5"]) == 2
+    assert "/proc/no/r.h5" in capsys.readouterr().err
+    unreadable = tmp_path / "seeds.csv"
+    unreadable.write_text("x,y\nfoo,bar\n")
+    assert main(["run", "--L", "6", "--seeds", str(unreadable), "--out", str(tmp_path / "r.h5")]) == 2
+    assert "seeds file" in capsys.readouterr().err
+
+
+def test_console_script_and_argparse_errors():
+    exe = shutil.which("taichi-shrink")
+    assert exe, "console script not installed"
+    r = subprocess.run([exe, "run", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "--delta" in r.stdout and "--strain-rate" in r.stdout
+    r = subprocess.run([exe, "run", "--L", "abc", "--out", "x.h5"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--L" in r.stderr
