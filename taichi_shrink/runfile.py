@@ -102,6 +102,9 @@ def write_run(path: str | Path, data: RunData) -> Path:
     p = check_writable(path, "run file")
     fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)   # mkstemp makes 0600; a run file is an ordinary file
     try:
         with h5py.File(tmp, "w", track_order=False) as f:
             f.attrs["format"] = FORMAT
