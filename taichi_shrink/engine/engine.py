@@ -87,8 +87,11 @@ class Engine:
         # ---- evolving state
         self.q = [ti.field(vec3, N) for _ in range(self.order)]
         self.polygon_force = ti.field(vec3, N)        #: (F_x, F_y, M) [dyn, dyn cm]
-        self.beam_force_i = ti.field(vec3, max(B, 1))  #: force/torque of beam (or contact) on i
-        self.beam_force_j = ti.field(vec3, max(B, 1))  #: ... and on j
+        #: force/torque of each beam (or contact) on its two polygons, stored in the
+        #: polygons' gather order: polygon p sums slot_force[polygon_beam_offset[p]:...+1]]
+        self.slot_force = ti.field(vec3, max(2 * B, 1))
+        self.beam_slot_i = ti.field(ti.i32, max(B, 1))   #: where the force on i goes
+        self.beam_slot_j = ti.field(ti.i32, max(B, 1))   #: where the force on j goes
         self.beam_intact = ti.field(ti.i32, max(B, 1))
         self.beam_broken_at = ti.field(ti.f64, max(B, 1))
         self.beam_broken_step = ti.field(ti.i32, max(B, 1))
@@ -110,7 +113,7 @@ class Engine:
                      "polygon_Ds", "polygon_gamma", "polygon_vert_offset", "polygon_vert_rel",
                      "polygon_beam_offset", "polygon_beam_slot", "beam_i", "beam_j", "beam_sample",
                      "beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
-                     "beam_inv_theta_th", "beam_contact_k"):
+                     "beam_inv_theta_th", "beam_contact_k", "beam_slot_i", "beam_slot_j"):
             arr = np.asarray(getattr(m, name))
             if arr.shape[0] == 0:
                 continue
@@ -129,8 +132,7 @@ class Engine:
         for f in self.q:
             f.fill(0)
         self.polygon_force.fill(0)
-        self.beam_force_i.fill(0)
-        self.beam_force_j.fill(0)
+        self.slot_force.fill(0)
         self.beam_intact.fill(1)
         self.beam_broken_at.fill(math.nan)
         self.beam_broken_step.fill(-1)
@@ -259,8 +261,8 @@ class Engine:
                                                     self.beam_l0[b], eps)
             f_i, f_j = timoshenko_beam(n, ell, l, th_i, th_j, self.beam_Db[b],
                                        self.beam_beta[b], self.beam_d[b])
-        self.beam_force_i[b] = f_i
-        self.beam_force_j[b] = f_j
+        self.slot_force[self.beam_slot_i[b]] = f_i
+        self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
     def polygon_vertices(self, p):
@@ -308,8 +310,8 @@ class Engine:
                     F = self.beam_contact_k[b] * area * normal   # force on j
                     f_j = ti.Vector([F[0], F[1], cross2(point - c_j, F)])
                     f_i = ti.Vector([-F[0], -F[1], cross2(point - c_i, -F)])
-            self.beam_force_i[b] = f_i
-            self.beam_force_j[b] = f_j
+            self.slot_force[self.beam_slot_i[b]] = f_i
+            self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
     def substrate_force(self, p, u):
@@ -327,11 +329,7 @@ class Engine:
     def gather_polygon(self, p):
         f = ti.Vector([0.0, 0.0, 0.0])
         for k in range(self.polygon_beam_offset[p], self.polygon_beam_offset[p + 1]):
-            s = self.polygon_beam_slot[k]
-            if s % 2 == 0:
-                f += self.beam_force_i[s // 2]
-            else:
-                f += self.beam_force_j[s // 2]
+            f += self.slot_force[k]
         f += self.substrate_force(p, self.q[0][p])
         f += self.damping_force(p, self.q[1][p] * self.inv_dt)
         self.polygon_force[p] = f
@@ -414,9 +412,9 @@ class Engine:
 
     def beam_end_forces(self) -> np.ndarray:
         """(B, 2, 3) force/torque of each beam (or contact) on its ends i and j."""
-        B = self.model.n_beams
-        return np.stack([self.beam_force_i.to_numpy()[:B], self.beam_force_j.to_numpy()[:B]],
-                        axis=1).astype(np.float64)
+        m = self.model
+        sf = self.slot_force.to_numpy().astype(np.float64)
+        return np.stack([sf[m.beam_slot_i], sf[m.beam_slot_j]], axis=1)
 
     def broken(self) -> tuple[np.ndarray, np.ndarray]:
         """(broken_at, broken_step) of every beam."""

@@ -53,6 +53,8 @@ class Model:
     polygon_vert_rel: np.ndarray     #: (V, 2) vertices relative to the centroid [cm]
     polygon_beam_offset: np.ndarray  #: (N+1,) i32, CSR of the beams at each polygon
     polygon_beam_slot: np.ndarray    #: (2B,) i32, 2*beam + side (0: polygon is i, 1: j), by beam
+    beam_slot_i: np.ndarray          #: (B,) i32, position of (beam, i) in polygon_beam_slot
+    beam_slot_j: np.ndarray          #: (B,) i32, position of (beam, j) in polygon_beam_slot
     beam_sample: np.ndarray      #: (B,) i32
     beam_i: np.ndarray           #: (B,) i32 global polygon index
     beam_j: np.ndarray           #: (B,) i32
@@ -157,6 +159,8 @@ def assemble(samples: list[SampleSpec]) -> Model:
     order = np.lexsort((slot, poly))
     counts = np.bincount(poly, minlength=N)
     beam_offset_csr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    pos = np.empty(2 * B, np.int32)
+    pos[slot[order]] = np.arange(2 * B, dtype=np.int32)   # slot value 2b+side -> its position
     return Model(
         n_samples=len(samples),
         polygon_sample=cat["polygon_sample"], polygon_r0=cat["polygon_r0"],
@@ -164,7 +168,8 @@ def assemble(samples: list[SampleSpec]) -> Model:
         polygon_free=cat["polygon_free"], polygon_Ds=cat["polygon_Ds"],
         polygon_gamma=cat["polygon_gamma"], polygon_vert_offset=vert_offset,
         polygon_vert_rel=cat["polygon_vert_rel"], polygon_beam_offset=beam_offset_csr,
-        polygon_beam_slot=slot[order], beam_sample=cat["beam_sample"],
+        polygon_beam_slot=slot[order], beam_slot_i=pos[0::2], beam_slot_j=pos[1::2],
+        beam_sample=cat["beam_sample"],
         beam_i=cat["beam_i"], beam_j=cat["beam_j"], beam_d0=cat["beam_d0"],
         beam_l0=cat["beam_l0"], beam_Db=cat["beam_Db"], beam_beta=cat["beam_beta"],
         beam_d=cat["beam_d"], beam_inv_eps_th2=cat["beam_inv_eps_th2"],

@@ -19,6 +19,24 @@ def cross2(a, b):
 
 
 @ti.func
+def chord_angle(y, x):
+    """atan2(y, x) for the chord rotation: an odd Taylor series of atan(y/x) where
+    |y/x| < 0.1 (truncation error < 1e-19: exact in f64), libm's atan2 elsewhere."""
+    r = 0.0
+    if x > 0.0 and ti.abs(y) < 0.1 * x:
+        z = y / x
+        z2 = z * z
+        # atan z = z (1 - z^2/3 + z^4/5 - ... - z^18/19)
+        p = -1.0 / 19.0
+        for k in ti.static(range(8, -1, -1)):
+            p = (-1.0) ** k / (2 * k + 1) + z2 * p
+        r = z * p
+    else:
+        r = ti.atan2(y, x)
+    return r
+
+
+@ti.func
 def beam_kinematics(d0, qi, qj, l0, eps):
     """Corotational kinematics of a beam (MODEL §2).
 
@@ -30,7 +48,7 @@ def beam_kinematics(d0, qi, qj, l0, eps):
     d = d0 + ti.Vector([qj[0] - qi[0], qj[1] - qi[1]])
     ell = d.norm()
     n = d / ell
-    alpha = ti.atan2(cross2(d0, d), d0.dot(d))
+    alpha = chord_angle(cross2(d0, d), d0.dot(d))
     l = l0 * (1.0 - eps)
     return n, ell, l, qi[2] - alpha, qj[2] - alpha
 

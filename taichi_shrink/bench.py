@@ -1,0 +1,122 @@
+"""``taichi-shrink bench``: time the full time step in steady state with breaking active.
+
+The layer is put at a strain where beams are breaking (a sudden strain of 0.8 eps_th,
+then ``--warmup`` steps), then ``--steps`` steps of the full step (predict, beam forces,
+contacts, gather with substrate and damping, integrate, break) are timed. With
+``--baseline`` the plain vectorized numpy implementation of the same step (the test
+suite's reference, ``tests/reference.py``) is timed on the same layer and the ratio printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import logging
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ParameterError
+
+log = logging.getLogger(__name__)
+
+
+def add_bench_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--L", type=int, default=80, help="lattice size (default 80)")
+    p.add_argument("--batch", type=int, default=1, help="samples run together as one system")
+    p.add_argument("--threads", type=int, default=0, help="CPU threads (0: all cores)")
+    p.add_argument("--steps", type=int, default=2000, help="timed steps")
+    p.add_argument("--warmup", type=int, default=500, help="untimed steps first")
+    p.add_argument("--precision", choices=("f64", "f32"), default="f64")
+    p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--mode", choices=("auto", "serial", "parallel"), default="auto",
+                   help="kernel mode (auto: by size)")
+    p.add_argument("--baseline", action="store_true", help="also time the numpy reference step")
+    p.add_argument("--json", metavar="FILE", help="write the result as JSON")
+
+
+def _reference_module():
+    for base in (Path.cwd(), Path(__file__).resolve().parent.parent):
+        f = base / "tests" / "reference.py"
+        if f.is_file():
+            spec = importlib.util.spec_from_file_location("taichi_shrink_tests_reference", f)
+            mod = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(mod)
+            return mod
+    raise ParameterError("option '--baseline' needs the source tree's tests/reference.py; run bench from a checkout")
+
+
+def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, warmup: int = 500,
+              precision: str = "f64", arch: str = "cpu", mode: str = "auto", baseline: bool = False) -> dict:
+    """Time the full step; returns a dict with ``beam_steps_per_s``, ``steps_per_s`` etc."""
+    import taichi as ti
+
+    from .params import Params
+    from .runtime import init
+    from .simulation import Simulation
+    for name, v, lo in (("L", L, 3), ("batch", batch, 1), ("steps", steps, 1), ("threads", threads, 0)):
+        if v < lo:
+            raise ParameterError(f"option '--{name}' = {v} is out of range; allowed: {name} >= {lo}")
+    init(arch, threads, precision)
+    params = [Params(L=L, seed=s, precision=precision, arch=arch) for s in range(batch)]
+    sim = Simulation(params, serial=None if mode == "auto" else mode == "serial")
+    eng = sim.engine
+    eps = 0.8 * params[0].eps_th
+    eng.advance(0, warmup, 0.0, eps)
+    ti.sync()
+    t0 = time.perf_counter()
+    eng.advance(warmup, steps, 0.0, eps)
+    ti.sync()
+    wall = time.perf_counter() - t0
+    broken = int(eng.broken_counts().sum())
+    nb = sim.model.n_beams
+    out = {"L": L, "batch": batch, "threads": threads or os.cpu_count(), "precision": precision,
+           "arch": arch, "mode": "serial" if eng.serial else "parallel", "polygons": sim.model.n_polygons,
+           "beams": nb, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
+           "beam_steps_per_s": steps * nb / wall, "broken_beams": broken,
+           "bytes_per_polygon": _field_bytes(eng) / sim.model.n_polygons,
+           "machine": platform.processor() or platform.machine()}
+    if baseline:
+        ref = _reference_module()
+        q = eng.get_q(0)
+        intact = np.isnan(eng.broken()[0])
+        n_ref = max(3, min(50, steps // 20))
+        t0 = time.perf_counter()
+        ref.benchmark_step(sim.model, q, intact, eps, params[0], n_ref)
+        wall_ref = (time.perf_counter() - t0) / n_ref
+        out["numpy_steps_per_s"] = 1.0 / wall_ref
+        out["numpy_beam_steps_per_s"] = nb / wall_ref
+        out["ratio_vs_numpy"] = out["beam_steps_per_s"] / out["numpy_beam_steps_per_s"]
+    return out
+
+
+def _field_bytes(eng) -> int:
+    total = 0
+    for name, v in vars(eng).items():
+        fields = v if isinstance(v, list) else [v]
+        for f in fields:
+            if hasattr(f, "shape") and hasattr(f, "dtype") and hasattr(f, "to_numpy") and hasattr(f, "snode"):
+                n = int(np.prod(f.shape))
+                width = 8 if "64" in str(f.dtype) else 4
+                comps = int(np.prod(getattr(f, "n", 1) * getattr(f, "m", 1))) if hasattr(f, "n") else 1
+                total += n * width * comps
+    return total
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    res = run_bench(args.L, args.batch, args.threads, args.steps, args.warmup, args.precision,
+                    args.arch, args.mode, args.baseline)
+    line = (f"L={res['L']} batch={res['batch']} threads={res['threads']} {res['precision']} {res['mode']}: "
+            f"{res['steps_per_s']:.0f} steps/s, {res['beam_steps_per_s'] / 1e6:.1f} M beam-steps/s "
+            f"({res['beams']} beams, {res['broken_beams']} broken, {res['bytes_per_polygon']:.0f} B/polygon)")
+    if "ratio_vs_numpy" in res:
+        line += (f"; numpy reference {res['numpy_beam_steps_per_s'] / 1e6:.2f} M beam-steps/s, "
+                 f"ratio {res['ratio_vs_numpy']:.1f}x")
+    print(line)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    return 0

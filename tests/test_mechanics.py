@@ -1,0 +1,673 @@
+"""Mechanics of the engine (MODEL.md §2–5) against closed forms and an independent numpy
+reference (tests/reference.py).
+
+Tiers (STYLE.md): closed-form few-body cases (one beam, one oscillator, two squares in
+contact); balance laws (rigid motions, moment balance); two implementations that must
+agree (Taichi kernels vs numpy, dynamic relaxation vs a sparse direct solve, the dynamic
+onset vs the static prediction).
+
+Engines are compiled once per module (each new Engine instance costs ~1–2 s of Taichi
+compilation) and reset between uses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.stats
+
+import reference as ref
+from taichi_shrink import Params
+from taichi_shrink.engine import Engine, SampleSpec, assemble
+from taichi_shrink.lattice import (build_lattice, draw_thresholds, polygon_geometry,
+                                   random_seeds, seed_streams, voronoi_lattice)
+
+HUGE = 1e9  # a breaking threshold that is never reached
+
+
+# ================================================================ helpers
+def make_engine(lattices, params, *, eps_th=None, theta_th=None, integrator="gear5",
+                tension_only=True, contacts=True):
+    """Engine for one or several (lattice, params) samples; thresholds default to HUGE."""
+    if not isinstance(lattices, (list, tuple)):
+        lattices, params = [lattices], [params]
+    specs = []
+    for lat, p in zip(lattices, params):
+        B = lat.n_beams
+        specs.append(SampleSpec(p, lat,
+                                np.full(B, HUGE) if eps_th is None else eps_th,
+                                np.full(B, HUGE) if theta_th is None else theta_th))
+    model = assemble(specs)
+    return Engine(model, params[0].dt, integrator, tension_only, contacts)
+
+
+def square_lattice(L):
+    """a = 0: the regular lattice of unit squares."""
+    return voronoi_lattice(random_seeds(L, 0.0, seed_streams(0)[0]), L)
+
+
+def beam_index(lat, i, j):
+    i, j = min(i, j), max(i, j)
+    k = np.nonzero((lat.beam_i == i) & (lat.beam_j == j))[0]
+    assert len(k) == 1, f"no beam ({i}, {j})"
+    return int(k[0])
+
+
+def rel_err(a, b):
+    """Max-norm error of a relative to the max-norm of b."""
+    return float(np.abs(np.asarray(a) - np.asarray(b)).max() / np.abs(np.asarray(b)).max())
+
+
+def rot2(phi):
+    c, s = math.cos(phi), math.sin(phi)
+    return np.array([[c, -s], [s, c]])
+
+
+# ================================================================ fixtures
+@pytest.fixture(scope="module")
+def pair(ti_f64):
+    """Two polygons joined by one oblique beam (both are boundary polygons: fixed for the
+    integrator, but forces are computed for every polygon)."""
+    lat = voronoi_lattice(np.array([[0.7, 0.6], [1.5, 1.3]]), 2)
+    assert lat.n_polygons == 2 and lat.n_beams == 1
+    p = Params()
+    return {"lat": lat, "p": p, "layer": ref.RefLayer.from_lattice(lat, p), "engine": make_engine(lat, p)}
+
+
+@pytest.fixture(scope="module")
+def layer10(ti_f64):
+    """An L = 10 random layer (a = 0.8) with disordered thresholds (delta = 0.3)."""
+    p = Params(L=10, seed=4, delta=0.3)
+    lat = build_lattice(p)
+    et, tt = draw_thresholds(lat.n_beams, p)
+    return {"lat": lat, "p": p, "layer": ref.RefLayer.from_lattice(lat, p, et, tt),
+            "engine": make_engine(lat, p, eps_th=et, theta_th=tt)}
+
+
+@pytest.fixture(scope="module")
+def grid3(ti_f64):
+    """3 x 3 unit squares (only the centre, polygon 4, is free); tension_only = False."""
+    lat = square_lattice(3)
+    p = Params(L=3)
+    et, tt = draw_thresholds(lat.n_beams, p)
+    return {"lat": lat, "p": p, "layer": ref.RefLayer.from_lattice(lat, p, et, tt),
+            "engine": make_engine(lat, p, eps_th=et, theta_th=tt, tension_only=False, contacts=True)}
+
+
+OSC_ZETA = (0.0, 0.05)
+
+
+@pytest.fixture(scope="module")
+def oscillators(ti_f64):
+    """Per integrator: a batch of two 3 x 3 layers (zeta = 0 and 0.05), contacts off,
+    default thresholds; the centre polygons (4 and 13) are the only free ones."""
+    cache = {}
+
+    def get(integrator):
+        if integrator not in cache:
+            lat = square_lattice(3)
+            ps = [Params(L=3, zeta=z, integrator=integrator) for z in OSC_ZETA]
+            et, tt = draw_thresholds(lat.n_beams, ps[0])
+            specs = [SampleSpec(p, lat, et, tt) for p in ps]
+            model = assemble(specs)
+            cache[integrator] = (lat, ps, Engine(model, ps[0].dt, integrator, True, False))
+        return cache[integrator]
+    return get
+
+
+# ================================================================ lattice
+def test_lattice_areas_sum_to_sample_area():
+    lat = build_lattice(Params(L=20, a=0.8, seed=2))
+    assert lat.n_polygons == 400
+    assert abs(lat.polygon_area.sum() - 400.0) <= 1e-9
+    assert np.all(lat.polygon_area > 0)
+    # first moment: the centroids weighted by area average to the sample centre
+    np.testing.assert_allclose((lat.polygon_area[:, None] * lat.polygon_centroid).sum(0) / 400.0,
+                               [10.0, 10.0], rtol=0, atol=1e-9)
+    # each polygon's centroid, area and J agree with the independent shoelace
+    for k in range(0, 400, 7):
+        a, c, j = ref.shoelace(lat.polygon(k))
+        assert abs(a - lat.polygon_area[k]) <= 1e-12
+        assert np.abs(c - lat.polygon_centroid[k]).max() <= 1e-12
+        assert abs(j - lat.polygon_inertia_area[k]) <= 1e-12
+
+
+@pytest.mark.parametrize("L", [3, 7])
+def test_square_lattice_at_a_zero(L):
+    lat = square_lattice(L)
+    assert lat.n_polygons == L * L
+    assert lat.n_beams == 2 * L * (L - 1)
+    np.testing.assert_allclose(lat.polygon_area, 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(lat.polygon_inertia_area, 1.0 / 6.0, rtol=0, atol=1e-12)
+    for k in range(lat.n_polygons):
+        v = lat.polygon(k)
+        assert len(v) == 4
+        iy, ix = divmod(k, L)
+        np.testing.assert_allclose(np.sort(v[:, 0]), [ix, ix, ix + 1, ix + 1], atol=1e-12)
+        np.testing.assert_allclose(np.sort(v[:, 1]), [iy, iy, iy + 1, iy + 1], atol=1e-12)
+    # beams join edge neighbours only (no diagonal: those touch at a point)
+    np.testing.assert_allclose(lat.beam_l0, 1.0, atol=1e-12)
+    np.testing.assert_allclose(lat.beam_S0, 1.0, atol=1e-12)
+    # boundary polygons: the outer ring
+    iy, ix = np.divmod(np.arange(L * L), L)
+    ring = (ix == 0) | (iy == 0) | (ix == L - 1) | (iy == L - 1)
+    np.testing.assert_array_equal(lat.polygon_boundary, ring)
+
+
+def test_polygon_inertia_square_and_hexagon():
+    # square of side s, rotated and shifted: A = s^2, J = s^4 / 6
+    s, c0 = 2.0, np.array([3.0, -1.0])
+    sq = c0 + (np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * s / 2) @ rot2(0.3).T
+    a, c, j = polygon_geometry(sq)
+    assert abs(a - s**2) <= 1e-12 and np.abs(c - c0).max() <= 1e-12
+    assert abs(j - s**4 / 6.0) <= 1e-12
+    # regular hexagon of side h: A = 3 sqrt(3)/2 h^2, J = 5 sqrt(3)/8 h^4
+    h, c0 = 1.3, np.array([0.5, 0.2])
+    ang = 0.1 + np.arange(6) * np.pi / 3
+    hexa = c0 + h * np.stack([np.cos(ang), np.sin(ang)], 1)
+    a, c, j = polygon_geometry(hexa)
+    assert abs(a - 1.5 * math.sqrt(3) * h**2) <= 1e-12 and np.abs(c - c0).max() <= 1e-12
+    assert abs(j - 5.0 * math.sqrt(3) / 8.0 * h**4) <= 1e-12
+
+
+# ================================================================ one beam
+def test_beam_constants_are_the_timoshenko_element():
+    """MODEL §2 constants: beta = 12 EI/((1+Phi) l^3) with Phi = 12 b/c, d l^2 the
+    (4+Phi) EI/((1+Phi) l) diagonal entry; the Euler–Bernoulli limit G -> inf."""
+    lat = build_lattice(Params(L=6, seed=1))
+    E, G = 1e9, 5e8
+    c = lat.beam_constants(E, G)
+    l0, S0 = lat.beam_l0, lat.beam_S0
+    I = S0**3 / 12.0
+    Phi = 12.0 * E * I / (G * S0 * l0**2)
+    np.testing.assert_allclose(Phi, 12.0 * c["b"] / c["c"], rtol=1e-13)
+    for b in range(0, lat.n_beams, 5):
+        K = ref.timoshenko_local_matrix(E, G, S0[b], I[b], l0[b])
+        assert math.isclose(K[0, 0], c["D_b"][b], rel_tol=1e-13)
+        assert math.isclose(K[1, 1], c["beta"][b], rel_tol=1e-13)
+        assert math.isclose(K[2, 2], c["d"][b] * l0[b] ** 2, rel_tol=1e-13)
+        assert math.isclose(K[2, 1], c["beta"][b] * l0[b] / 2, rel_tol=1e-13)
+    eb = lat.beam_constants(E, 1e30)
+    np.testing.assert_allclose(eb["beta"], 12 * E * I / l0**3, rtol=1e-12)
+    np.testing.assert_allclose(eb["d"] * l0**2, 4 * E * I / l0, rtol=1e-12)
+
+
+def _beam_forces(engine, q, eps=0.0):
+    engine.set_q(np.asarray(q, float).reshape(2, 3))
+    engine.compute_forces(eps)
+    return engine.beam_end_forces()[0]            # (2, 3): on i, on j
+
+
+def test_beam_forces_are_minus_K_q(pair):
+    """Imposed stretch, transverse offsets and end rotations (each of the 6 DOFs) give
+    Q = -K q of the 2D Timoshenko element. The corotational forces are nonlinear, so
+    compare (a) the fourth-order central difference quotient at h = 1e-4 (truncation
+    O(h^4) ~ 1e-16, round-off ~ 1e-16 / h ~ 1e-12) with -K to 1e-10, and (b) the forces
+    at |q| = 1e-7 directly with -K q to 10 |q| / l0 (the size of the nonlinearity)."""
+    e, layer = pair["engine"], pair["layer"]
+    K = ref.beam_global_matrix(layer.E, layer.G, layer.S0[0], layer.I[0], layer.d0[0])
+    h = 1e-4
+    D = np.zeros((6, 6))
+    for k in range(6):
+        dq = np.eye(6)[k]
+        f = lambda s: _beam_forces(e, s * dq).ravel()  # noqa: E731
+        D[:, k] = (-f(2 * h) + 8 * f(h) - 8 * f(-h) + f(-2 * h)) / (12 * h)
+    assert rel_err(D, -K) <= 1e-10, rel_err(D, -K)
+
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        q = rng.uniform(-1e-7, 1e-7, 6)
+        dev = rel_err(_beam_forces(e, q).ravel(), -K @ q)
+        assert dev <= 10 * np.abs(q).max() / layer.l0[0], dev
+        # the deviation is the quadratic term: it scales with |q|
+        dev10 = rel_err(_beam_forces(e, 10 * q).ravel(), -K @ (10 * q))
+        assert 5 * dev <= dev10 <= 20 * dev, (dev, dev10)
+
+
+def test_beam_closed_forms_in_the_chord_frame(pair):
+    """The three elementary deformations of MODEL §2, exact (finite) values."""
+    e, layer = pair["engine"], pair["layer"]
+    l0, Db, beta, dd = layer.l0[0], layer.Db[0], layer.beta[0], layer.d[0]
+    n0 = layer.d0[0] / l0
+    t0 = np.array([-n0[1], n0[0]])
+    scale = Db * l0
+    eps = 0.01
+    l = l0 * (1 - eps)
+    # stretch: j moved by s along the chord -> F_n = D_b (l0 + s - l), pulls i toward j
+    s = 0.004
+    f = _beam_forces(e, np.r_[0, 0, 0, s * n0, 0], eps)
+    np.testing.assert_allclose(f[0], np.r_[Db * (l0 + s - l) * n0, 0.0], rtol=0, atol=1e-12 * scale)
+    np.testing.assert_array_equal(f[1, :2], -f[0, :2])
+    assert abs(f[1, 2]) <= 1e-12 * scale
+    # end rotations only: Theta = phi; F_t = -(beta l/2)(th_i + th_j) along t,
+    # M^i = -(beta l/2) l th_j + d l^2 (th_j - th_i)
+    th_i, th_j = 0.003, -0.0012
+    f = _beam_forces(e, [0, 0, th_i, 0, 0, th_j], eps)
+    F_t = -(beta * l / 2) * (th_i + th_j)
+    np.testing.assert_allclose(f[0, :2], Db * (l0 - l) * n0 + F_t * t0, rtol=0, atol=1e-12 * scale)
+    assert math.isclose(f[0, 2], -(beta * l / 2) * l * th_j + dd * l * l * (th_j - th_i), rel_tol=1e-12)
+    assert math.isclose(f[1, 2], -(beta * l / 2) * l * th_i + dd * l * l * (th_i - th_j), rel_tol=1e-12)
+    # transverse offset w of j: the chord turns by alpha = atan(w / l0), Theta = -alpha
+    w = 0.002
+    f = _beam_forces(e, np.r_[0, 0, 0, w * t0, 0], eps)
+    alpha = math.atan2(w, l0)
+    ell = math.hypot(l0, w)
+    n = (l0 * n0 + w * t0) / ell
+    t = np.array([-n[1], n[0]])
+    F_t = beta * l * alpha
+    np.testing.assert_allclose(f[0, :2], Db * (ell - l) * n + F_t * t, rtol=0, atol=1e-12 * scale)
+    M = (beta * l / 2) * l * alpha
+    assert math.isclose(f[0, 2], M, rel_tol=1e-12) and math.isclose(f[1, 2], M, rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("theta, centre", [(0.3, (0.2, 1.7)), (-1.2, (5.0, -3.0)), (2.5, (1.1, 0.9))])
+def test_rigid_motions_give_no_beam_force(pair, theta, centre):
+    """A rigid translation and a finite rigid rotation of the pair (about any point, with
+    phi = theta on both polygons) carry no beam force or torque; at imposed strain eps the
+    forces of the rotated state are the unrotated ones turned by theta (objectivity)."""
+    e, layer = pair["engine"], pair["layer"]
+    scale = layer.Db[0] * layer.l0[0]
+    tr = np.array([0.3, -0.2, 0.0, 0.3, -0.2, 0.0])
+    f = _beam_forces(e, tr)
+    assert np.abs(f[:, :2]).max() <= 1e-12 * scale and np.abs(f[:, 2]).max() <= 1e-12 * scale
+    R = rot2(theta)
+    c = np.asarray(centre)
+    q = np.zeros((2, 3))
+    for k in range(2):
+        r0 = layer.r0[k]
+        q[k, :2] = c + R @ (r0 - c) - r0
+        q[k, 2] = theta
+    f = _beam_forces(e, q)
+    assert np.abs(f[:, :2]).max() <= 1e-12 * scale, f
+    assert np.abs(f[:, 2]).max() <= 1e-12 * scale, f
+    for eps in (0.01, -0.02):
+        base = np.array([[1e-3, -2e-3, 4e-3], [-1e-3, 3e-3, -2e-3]])
+        f0 = _beam_forces(e, base, eps)
+        qr = np.zeros((2, 3))
+        for k in range(2):
+            r0 = layer.r0[k]
+            qr[k, :2] = c + R @ (r0 + base[k, :2] - c) - r0
+            qr[k, 2] = base[k, 2] + theta
+        fr = _beam_forces(e, qr, eps)
+        np.testing.assert_allclose(fr[:, :2], f0[:, :2] @ R.T, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(fr[:, 2], f0[:, 2], rtol=0, atol=1e-12 * scale)
+
+
+def test_beam_moment_balance_and_reference(pair):
+    """Finite random deformations: f_j = -f_i, M^i + M^j = l F_t (l = l0 (1 - eps), MODEL
+    §2), and the numpy reference gives the same end forces."""
+    e, layer = pair["engine"], pair["layer"]
+    rng = np.random.default_rng(7)
+    scale = layer.Db[0] * layer.l0[0]
+    for _ in range(6):
+        q = rng.uniform(-1e-2, 1e-2, (2, 3))
+        eps = float(rng.uniform(-0.02, 0.04))
+        f = _beam_forces(e, q, eps)
+        np.testing.assert_array_equal(f[1, :2], -f[0, :2])
+        d = layer.d0[0] + q[1, :2] - q[0, :2]
+        n = d / np.hypot(*d)
+        F_t = f[0, :2] @ np.array([-n[1], n[0]])
+        l = layer.l0[0] * (1 - eps)
+        assert abs(f[0, 2] + f[1, 2] - l * F_t) <= 1e-12 * max(abs(l * F_t), 1e-9 * scale)
+        fr = ref.beam_forces(layer, q, eps)[0]
+        np.testing.assert_allclose(f, fr, rtol=0, atol=1e-12 * np.abs(fr).max())
+
+
+# ================================================================ Taichi vs numpy
+def _reference_case(d, eps=2e-3):
+    layer = d["layer"]
+    q0, q1, intact, overlapped, opened = ref.perturbed_state(
+        layer, np.random.default_rng(1), n_open=3, n_overlap=3)
+    e = d["engine"]
+    e.reset()
+    e.set_q(q0, q1)
+    e.set_intact(intact.astype(np.int32))
+    e.compute_forces(eps)
+    v = q1 / d["p"].dt
+    out = {"F": e.forces(), "Fb": e.beam_end_forces(),
+           "F_ref": ref.polygon_forces(layer, q0, v, eps, intact),
+           "Fb_ref": ref.beam_forces(layer, q0, eps, intact) + ref.contact_forces(layer, q0, intact),
+           "overlapped": overlapped, "opened": opened, "q0": q0, "intact": intact}
+    e.reset()
+    return out
+
+
+def test_taichi_forces_equal_numpy_reference_f64(layer10):
+    """Random small perturbations (|u|, |phi| <= 1e-3, with velocities) of an L = 10 layer
+    with 6 broken beams, 3 of them pushed into overlap: every polygon's total force and
+    torque, and every beam's (or contact's) end forces, agree to 1e-12."""
+    lat, layer = layer10["lat"], layer10["layer"]
+    # the reference rebuilt the geometry on its own: it matches the lattice
+    assert np.abs(layer.r0 - lat.polygon_centroid).max() <= 1e-12
+    np.testing.assert_array_equal(layer.free, ~lat.polygon_boundary)
+    c = _reference_case(layer10)
+    assert len(c["overlapped"]) == 3 and len(c["opened"]) == 3
+    for b in c["overlapped"]:
+        _, info = ref.contact_force_pair(layer, c["q0"], b, info=True)
+        assert info["area"] > 1e-3 and len(info["crossings"]) == 2
+        assert np.abs(c["Fb"][b]).max() > 0
+    for b in c["opened"]:
+        assert np.all(c["Fb"][b] == 0.0) and np.all(c["Fb_ref"][b] == 0.0)
+    assert rel_err(c["F"][:, :2], c["F_ref"][:, :2]) <= 1e-12
+    assert rel_err(c["F"][:, 2], c["F_ref"][:, 2]) <= 1e-12
+    assert rel_err(c["Fb"][..., :2], c["Fb_ref"][..., :2]) <= 1e-12
+    assert rel_err(c["Fb"][..., 2], c["Fb_ref"][..., 2]) <= 1e-12
+    for b in c["overlapped"]:
+        assert rel_err(c["Fb"][b], c["Fb_ref"][b]) <= 1e-12
+
+
+F32_SCRIPT = r"""
+import importlib.util, json, sys
+import numpy as np
+spec = importlib.util.spec_from_file_location("reference", sys.argv[1])
+ref = importlib.util.module_from_spec(spec); sys.modules["reference"] = ref; spec.loader.exec_module(ref)
+import taichi_shrink
+taichi_shrink.init(arch="cpu", threads=2, precision="f32")
+from taichi_shrink import Params
+from taichi_shrink.engine import Engine, SampleSpec, assemble
+from taichi_shrink.lattice import build_lattice, draw_thresholds
+p = Params(L=10, seed=4, delta=0.3, precision="f32")
+lat = build_lattice(p)
+et, tt = draw_thresholds(lat.n_beams, p)
+layer = ref.RefLayer.from_lattice(lat, p, et, tt)
+e = Engine(assemble([SampleSpec(p, lat, et, tt)]), p.dt)
+q0, q1, intact, ov, op = ref.perturbed_state(layer, np.random.default_rng(1), n_open=3, n_overlap=3)
+e.set_q(q0, q1); e.set_intact(intact.astype(np.int32)); e.compute_forces(2e-3)
+F, Fb = e.forces(), e.beam_end_forces()
+Fr = ref.polygon_forces(layer, q0, q1 / p.dt, 2e-3, intact)
+Fbr = ref.beam_forces(layer, q0, 2e-3, intact) + ref.contact_forces(layer, q0, intact)
+rel = lambda a, b: float(np.abs(a - b).max() / np.abs(b).max())
+print(json.dumps({"F": rel(F[:, :2], Fr[:, :2]), "M": rel(F[:, 2], Fr[:, 2]),
+                  "Fb": rel(Fb[..., :2], Fbr[..., :2]), "Mb": rel(Fb[..., 2], Fbr[..., 2]),
+                  "contact": max(rel(Fb[b], Fbr[b]) for b in ov)}))
+"""
+
+
+def test_taichi_forces_equal_numpy_reference_f32():
+    """The same case in f32 (own process: Taichi is never reset inside pytest).
+
+    Tolerance 2e-4 (max-norm): positions up to L = 10 and the chord d0 ~ 1 are stored
+    with f32 round-off ~6e-8, and a beam force D_b (ell - l) is the difference of two
+    such lengths for an elongation of ~1e-3, so its relative error is ~1e-4 at worst;
+    about 2e-5 is measured."""
+    path = Path(__file__).with_name("reference.py")
+    r = subprocess.run([sys.executable, "-c", F32_SCRIPT, str(path)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    err = json.loads(r.stdout.strip().splitlines()[-1])
+    assert max(err.values()) <= 2e-4, err
+    assert max(err.values()) > 1e-9, err   # really f32
+
+
+# ================================================================ statics
+@pytest.fixture(scope="module")
+def layer20(ti_f64):
+    """An L = 20 layer of the default parameters with its engine and linear solution."""
+    from taichi_shrink.simulation import Simulation
+    p = Params(L=20)
+    sim = Simulation(p)
+    spec = sim.specs[0]
+    layer = ref.RefLayer.from_lattice(spec.lattice, p, spec.eps_th, spec.theta_th)
+    u1 = ref.static_solve(layer, ref.shrinkage_load(layer))   # response per unit strain
+    return {"p": p, "sim": sim, "layer": layer, "u1": u1}
+
+
+def _relax(e, eps, chunk=250, max_steps=20_000):
+    """Dynamic relaxation at constant imposed strain until q changes by less than 1e-8
+    (relative) over a chunk. Every mode decays at >= ~1e4 1/s (the substrate oscillator
+    is critically damped at zeta = 1), i.e. by ~1e2 per chunk of 250 steps of 2e-6 s, so
+    the distance to equilibrium is below the last change; the round-off floor of the
+    change is ~2e-9 at eps = 1e-7."""
+    e.reset()
+    n, prev = 0, None
+    while n < max_steps:
+        e.advance(n, chunk, 0.0, eps)
+        n += chunk
+        q = e.get_q(0)
+        if prev is not None and np.abs(q - prev).max() <= 1e-8 * np.abs(q).max():
+            return q
+        prev = q
+    raise AssertionError(f"not relaxed after {max_steps} steps at strain {eps}")
+
+
+def test_static_relaxation_equals_sparse_solve(layer20):
+    """The relaxed displacement field of the dynamic engine at a small strain equals the
+    direct sparse solve of K u = eps f1 (K: Timoshenko elements + substrate, boundary
+    fixed; f1: shrinkage load per unit strain), to 1e-6.
+
+    The corotational problem is nonlinear with relative corrections ~ |grad u| ~ eps,
+    so it is checked (a) at eps = 1e-7, where that is 1e-7, and (b) at eps = +-1e-4 by
+    the antisymmetric part (u(eps) - u(-eps)) / 2, whose correction is O(eps^2) ~ 1e-8."""
+    sim, layer, u1 = layer20["sim"], layer20["layer"], layer20["u1"]
+    e = sim.engine
+    # the load: the engine's force at u = 0 is eps f1
+    e.reset()
+    e.compute_forces(1e-3)
+    f1 = ref.shrinkage_load(layer)
+    assert rel_err(e.forces(), 1e-3 * f1) <= 1e-12
+    eps = 1e-7
+    q = _relax(e, eps)
+    assert rel_err(q, eps * u1) <= 1e-6, rel_err(q, eps * u1)
+    e.compute_forces(eps)                                   # equilibrium reached
+    assert np.abs(e.forces()[layer.free]).max() <= 1e-6 * np.abs(eps * f1).max()
+    qp, qm = _relax(e, 1e-4), _relax(e, -1e-4)
+    assert rel_err((qp - qm) / 2e-4, u1) <= 1e-6, rel_err((qp - qm) / 2e-4, u1)
+    assert rel_err(qp, 1e-4 * u1) <= 1e-3              # the nonlinearity is ~eps, no more
+    assert np.all(e.broken()[1] < 0)
+    e.reset()
+
+
+def test_onset_equals_static_prediction(layer20):
+    """delta = 0, L = 20, default protocol 'rate': the first break of the dynamic run
+    happens at the strain the static linear solution predicts (the first beam whose exact
+    criterion, on the field eps u1 with l = l0 (1 - eps), reaches 1), within 1 %, and it
+    is the same beam."""
+    from taichi_shrink.simulation import simulate
+    p, layer, u1 = layer20["p"], layer20["layer"], layer20["u1"]
+    assert p.delta == 0.0 and np.all(layer.eps_th == p.eps_th)
+    eps_b = ref.first_break_of_linear_field(layer, u1)
+    first = int(np.argmin(eps_b))
+    eps_pred = float(eps_b[first])
+    res = simulate(p.replace(until=1.05 * eps_pred))
+    got = res.onset_strain
+    assert math.isfinite(got), f"no break up to 1.05 x the predicted onset {eps_pred:.6g}"
+    beam = int(np.nanargmin(res.broken_at))
+    assert abs(got / eps_pred - 1) <= 0.01, (got, eps_pred, beam, first)
+    assert beam == first, (beam, first, got, eps_pred)
+
+
+# ================================================================ substrate oscillator
+def _trajectory(e, n_steps, q0):
+    e.reset()
+    e.set_intact(np.zeros(e.model.n_beams, np.int32))      # every beam broken
+    e.set_q(q0)
+    xs = np.empty((n_steps + 1, len(q0)))
+    xs[0] = q0[:, 0]
+    for n in range(1, n_steps + 1):
+        e.advance(n - 1, 1, 0.0, 0.0)
+        xs[n] = e.get_q(0)[:, 0]
+    e.reset()
+    return xs
+
+
+def _zero_crossings(t, x):
+    k = np.nonzero((x[:-1] > 0) != (x[1:] > 0))[0]
+    return t[k] - x[k] * (t[k + 1] - t[k]) / (x[k + 1] - x[k])
+
+
+def _extrema(t, x):
+    """Local extrema of |x|, refined by a parabola through the three samples."""
+    a = np.abs(x)
+    k = np.nonzero((a[1:-1] > a[:-2]) & (a[1:-1] >= a[2:]))[0] + 1
+    y0, y1, y2 = a[k - 1], a[k], a[k + 1]
+    s = 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)
+    dt = t[1] - t[0]
+    return t[k] + s * dt, y1 - 0.25 * (y0 - y2) * s
+
+
+@pytest.mark.parametrize("integrator", ["gear5", "verlet"])
+def test_substrate_oscillator(oscillators, integrator):
+    """One free polygon (all beams broken, contacts off), displaced and released:
+    without damping it oscillates at omega_0 = sqrt(D_s / m) (period to 0.1 %); with
+    zeta = 0.05 its amplitude decays as exp(-gamma t / 2), gamma = 2 zeta sqrt(D_s / m_mean)
+    (rate to 1 %), at the damped frequency omega_0 sqrt(1 - zeta^2) (0.1 %)."""
+    lat, ps, e = oscillators(integrator)
+    p = ps[0]
+    m = p.rho * 1.0 * lat.polygon_area[4]
+    w0 = math.sqrt(p.D_s / m)
+    T0 = 2 * math.pi / w0
+    n_steps = int(12 * T0 / p.dt)
+    q0 = np.zeros((18, 3))
+    q0[4, 0] = q0[13, 0] = 1e-3
+    xs = _trajectory(e, n_steps, q0)
+    t = np.arange(n_steps + 1) * p.dt
+    assert np.all(xs[:, [k for k in range(18) if k not in (4, 13)]] == 0)   # fixed ones stay put
+    # undamped: zero crossings every T/2
+    tc = _zero_crossings(t, xs[:, 4])
+    T = 2 * np.polyfit(np.arange(len(tc)), tc, 1)[0]
+    assert abs(T / T0 - 1) <= 1e-3, (T, T0)
+    assert abs(np.abs(xs[:, 4]).max() / 1e-3 - 1) <= 1e-3          # no damping, no growth
+    # damped
+    zeta = ps[1].zeta
+    gamma = 2 * zeta * math.sqrt(p.D_s / (p.rho * lat.polygon_area.mean()))
+    te, ae = _extrema(t, xs[:, 13])
+    rate = -np.polyfit(te, np.log(ae), 1)[0]
+    assert abs(rate / (gamma / 2) - 1) <= 1e-2, (rate, gamma / 2)
+    tc = _zero_crossings(t, xs[:, 13])
+    Td = 2 * np.polyfit(np.arange(len(tc)), tc, 1)[0]
+    assert abs(Td / (T0 / math.sqrt(1 - zeta**2)) - 1) <= 1e-3, (Td, T0)
+
+
+# ================================================================ breaking
+def test_beam_breaks_when_its_criterion_reaches_one(layer10):
+    """Fast loading (1e-5 strain per step) of the L = 10 layer: at every step around the
+    first breaks, the beams the engine breaks are exactly those whose (reference)
+    criterion on the engine's own state reaches 1 — no step late, no step early — and
+    broken_at is that step's imposed strain."""
+    e, layer = layer10["engine"], layer10["layer"]
+    per_step = 1e-5
+    e.reset()
+    e.advance(0, 5000, per_step)
+    _, steps = e.broken()
+    assert (steps >= 0).any(), "nothing broke"
+    n_first = int(steps[steps >= 0].min())
+    assert n_first > 100
+    e.reset()
+    n0 = n_first - 30
+    e.advance(0, n0, per_step)
+    intact = np.ones(layer.nb, bool)
+    checked = 0
+    for n in range(n0 + 1, n_first + 200):
+        e.advance(n - 1, 1, per_step)
+        q = e.get_q(0)
+        eps = n * per_step
+        at, st = e.broken()
+        new = intact & (st == n)
+        crit = ref.criterion(layer, q, eps, tension_only=True)
+        sure = np.abs(crit - 1.0) > 1e-9
+        want = intact & (crit >= 1.0)
+        np.testing.assert_array_equal(new[sure], want[sure], err_msg=f"step {n}")
+        assert np.all(at[new] == eps)
+        assert np.all(st[intact & ~new] == -1)
+        checked += int(new.sum())
+        intact &= ~new
+    assert checked >= 2, checked
+    assert int(np.nonzero(~intact)[0].size) == checked
+    e.reset()
+
+
+def test_thresholds_uniform_on_their_intervals():
+    """eps_th and Theta_th independent and uniform on mean (1 -+ delta) (Kolmogorov–Smirnov)."""
+    for seed in (0, 5):
+        p = Params(delta=0.5, seed=seed)
+        eps, theta = draw_thresholds(20_000, p)
+        for x, mean in ((eps, p.eps_th), (theta, p.theta_th_rad)):
+            lo, hi = mean * 0.5, mean * 1.5
+            assert x.min() >= lo and x.max() <= hi
+            assert scipy.stats.kstest(x, scipy.stats.uniform(loc=lo, scale=hi - lo).cdf).pvalue > 1e-3
+        assert abs(np.corrcoef(eps, theta)[0, 1]) < 5 / math.sqrt(len(eps))
+    # the same seed gives the same thresholds; delta = 0 gives equal thresholds
+    np.testing.assert_array_equal(draw_thresholds(100, Params(delta=0.5, seed=5))[0],
+                                  draw_thresholds(100, Params(delta=0.5, seed=5))[0])
+    eps, theta = draw_thresholds(1000, Params(delta=0.0, seed=3))
+    assert np.all(eps == 0.03) and np.all(theta == math.radians(3.0))
+
+
+def test_tension_only_switch_on_a_compressed_beam(oscillators, grid3):
+    """Centre square pushed left by 0.035 (> eps_th = 0.03): its left beam is compressed
+    by 3.5 %, its right beam stretched by 3.5 %, the upper and lower ones bent by 2°
+    (< 3°). With tension_only the compressed beam survives; without, it breaks too."""
+    lat = grid3["lat"]
+    left, right = beam_index(lat, 3, 4), beam_index(lat, 4, 5)
+    # tension_only = True: the gear5 oscillator engine, sample 0 (polygons 0..8)
+    _, _, e_t = oscillators("gear5")
+    e_c = grid3["engine"]                                      # tension_only = False
+    outcome = {}
+    for name, e in (("tension_only", e_t), ("both", e_c)):
+        e.reset()
+        q = np.zeros((e.model.n_polygons, 3))
+        q[4, 0] = -0.035
+        e.set_q(q)
+        e.step(0.0, 1)
+        outcome[name] = set(np.nonzero(e.broken()[1][:lat.n_beams] == 1)[0].tolist())
+        e.reset()
+    assert outcome["tension_only"] == {right}
+    assert outcome["both"] == {left, right}
+    # the reference criterion says the same
+    layer = grid3["layer"]
+    q = np.zeros((9, 3))
+    q[4, 0] = -0.035
+    for to, want in ((True, {right}), (False, {left, right})):
+        assert set(np.nonzero(ref.criterion(layer, q, 0.0, to) >= 1)[0].tolist()) == want
+
+
+# ================================================================ contacts
+def _contact(e, lat, b, q5):
+    e.reset()
+    intact = np.ones(lat.n_beams, np.int32)
+    intact[b] = 0
+    e.set_intact(intact)
+    q = np.zeros((9, 3))
+    q[5] = q5
+    e.set_q(q)
+    e.compute_forces(0.0)
+    f = e.beam_end_forces()[b]
+    e.reset()
+    return f, q
+
+
+def test_contact_of_two_squares(grid3):
+    """Squares 4 = [1,2]^2 and 5 = [2,3]x[1,2], beam broken; square 5 moved by (-0.1, 0.05):
+    overlap 0.1 x 0.95, boundaries cross at (2, 1.05) and (1.9, 2); the force on 5 is
+    Y A_ov (1/R_4 + 1/R_5) along the normal of that line, applied at its middle."""
+    lat, e, layer, p = grid3["lat"], grid3["engine"], grid3["layer"], grid3["p"]
+    b = beam_index(lat, 4, 5)
+    f, q = _contact(e, lat, b, [-0.1, 0.05, 0.0])
+    A = 0.1 * 0.95
+    R = 1.0 / math.sqrt(math.pi)
+    p1, p2 = np.array([2.0, 1.05]), np.array([1.9, 2.0])
+    line = (p2 - p1) / np.hypot(*(p2 - p1))
+    normal = np.array([line[1], -line[0]])
+    assert normal[0] > 0                               # from 4 toward 5
+    F = p.Y * A * (2.0 / R) * normal
+    mid = 0.5 * (p1 + p2)
+    c4, c5 = np.array([1.5, 1.5]), np.array([2.5, 1.5]) + q[5, :2]
+    want_j = np.r_[F, ref._cross(mid - c5, F)]
+    want_i = np.r_[-F, ref._cross(mid - c4, -F)]
+    np.testing.assert_allclose(f[1], want_j, rtol=0, atol=1e-12 * np.abs(F).max())
+    np.testing.assert_allclose(f[0], want_i, rtol=0, atol=1e-12 * np.abs(F).max())
+    # a rotated overlap against the reference
+    f, q = _contact(e, lat, b, [-0.06, 0.03, 0.08])
+    fr, info = ref.contact_force_pair(layer, q, b, info=True)
+    assert info["area"] > 0.02 and len(info["crossings"]) == 2
+    np.testing.assert_allclose(f, fr, rtol=0, atol=1e-12 * np.abs(fr).max())
+    # separated, or just touching: no force
+    for q5 in ([0.01, 0.05, 0.0], [0.0, 0.0, 0.0], [0.002, -0.3, 0.001]):
+        f, _ = _contact(e, lat, b, q5)
+        assert np.all(f == 0.0), (q5, f)
