@@ -35,6 +35,8 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--mode", choices=("auto", "serial", "parallel"), default="auto",
                    help="kernel mode (auto: by size)")
+    p.add_argument("--strain-ratio", type=float, default=0.8,
+                   help="imposed strain in units of eps_th (0.8: breaking active; 0.3: elastic, no breaks)")
     p.add_argument("--baseline", action="store_true", help="also time the numpy reference step")
     p.add_argument("--json", metavar="FILE", help="write the result as JSON")
 
@@ -45,13 +47,16 @@ def _reference_module():
         if f.is_file():
             spec = importlib.util.spec_from_file_location("taichi_shrink_tests_reference", f)
             mod = importlib.util.module_from_spec(spec)
+            import sys
+            sys.modules[spec.name] = mod     # dataclasses look the module up
             spec.loader.exec_module(mod)
             return mod
     raise ParameterError("option '--baseline' needs the source tree's tests/reference.py; run bench from a checkout")
 
 
 def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, warmup: int = 500,
-              precision: str = "f64", arch: str = "cpu", mode: str = "auto", baseline: bool = False) -> dict:
+              precision: str = "f64", arch: str = "cpu", mode: str = "auto", baseline: bool = False,
+              strain_ratio: float = 0.8) -> dict:
     """Time the full step; returns a dict with ``beam_steps_per_s``, ``steps_per_s`` etc."""
     import taichi as ti
 
@@ -65,7 +70,9 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
     params = [Params(L=L, seed=s, precision=precision, arch=arch) for s in range(batch)]
     sim = Simulation(params, serial=None if mode == "auto" else mode == "serial")
     eng = sim.engine
-    eps = 0.8 * params[0].eps_th
+    if not 0 <= strain_ratio <= 2:
+        raise ParameterError(f"option '--strain-ratio' = {strain_ratio} is out of range; allowed: 0 <= ratio <= 2")
+    eps = strain_ratio * params[0].eps_th
     eng.advance(0, warmup, 0.0, eps)
     ti.sync()
     t0 = time.perf_counter()
@@ -74,7 +81,7 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
     wall = time.perf_counter() - t0
     broken = int(eng.broken_counts().sum())
     nb = sim.model.n_beams
-    out = {"L": L, "batch": batch, "threads": threads or os.cpu_count(), "precision": precision,
+    out = {"L": L, "batch": batch, "strain": eps, "threads": threads or os.cpu_count(), "precision": precision,
            "arch": arch, "mode": "serial" if eng.serial else "parallel", "polygons": sim.model.n_polygons,
            "beams": nb, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
            "beam_steps_per_s": steps * nb / wall, "broken_beams": broken,
@@ -85,11 +92,11 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
         q = eng.get_q(0)
         intact = np.isnan(eng.broken()[0])
         n_ref = max(3, min(50, steps // 20))
-        t0 = time.perf_counter()
-        ref.benchmark_step(sim.model, q, intact, eps, params[0], n_ref)
-        wall_ref = (time.perf_counter() - t0) / n_ref
-        out["numpy_steps_per_s"] = 1.0 / wall_ref
-        out["numpy_beam_steps_per_s"] = nb / wall_ref
+        lat0 = sim.lattices[0]
+        b0 = lat0.n_beams
+        sec = ref.benchmark_step(lat0, params[0], q[:lat0.n_polygons], intact[:b0], eps, n_ref)
+        out["numpy_steps_per_s"] = 1.0 / sec
+        out["numpy_beam_steps_per_s"] = b0 / sec
         out["ratio_vs_numpy"] = out["beam_steps_per_s"] / out["numpy_beam_steps_per_s"]
     return out
 
@@ -109,7 +116,7 @@ def _field_bytes(eng) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     res = run_bench(args.L, args.batch, args.threads, args.steps, args.warmup, args.precision,
-                    args.arch, args.mode, args.baseline)
+                    args.arch, args.mode, args.baseline, args.strain_ratio)
     line = (f"L={res['L']} batch={res['batch']} threads={res['threads']} {res['precision']} {res['mode']}: "
             f"{res['steps_per_s']:.0f} steps/s, {res['beam_steps_per_s'] / 1e6:.1f} M beam-steps/s "
             f"({res['beams']} beams, {res['broken_beams']} broken, {res['bytes_per_polygon']:.0f} B/polygon)")

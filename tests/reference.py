@@ -461,3 +461,66 @@ def perturbed_state(layer: RefLayer, rng: np.random.Generator, amp: float = 1e-3
     for b in overlapped:
         q0[layer.bj[b], :2] -= push * n0[b]
     return q0, q1, intact, overlapped, opened
+
+
+# =============================================================== a full numpy time step
+GEAR_C = (3.0 / 16.0, 251.0 / 360.0, 1.0, 11.0 / 18.0, 1.0 / 6.0, 1.0 / 60.0)
+
+
+def benchmark_step(lat, params, q0, intact, eps, n_steps: int) -> float:
+    """Seconds per full time step (Gear predictor, beam + contact forces, substrate,
+    damping, corrector, breaking) of this plain vectorized numpy implementation, on the
+    state ``q0`` (N, 3) with beam flags ``intact``, at constant strain ``eps``.
+    Used by ``taichi-shrink bench --baseline`` as the reference speed."""
+    import time
+
+    layer = RefLayer.from_lattice(lat, params)
+    nv = max(len(v) for v in layer.verts_rel)
+    rel = np.full((layer.n, nv, 2), np.nan)
+    for k, v in enumerate(layer.verts_rel):
+        rel[k, :len(v)] = v
+
+    def contacts(q, intact):
+        """Vectorized separating-axis rejection along the chord, exact pairs only where needed."""
+        out = np.zeros((layer.nb, 2, 3))
+        cand = np.nonzero(~intact)[0]
+        if cand.size == 0:
+            return out
+        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        x = layer.r0[:, None, 0] + q[:, None, 0] + c[:, None] * rel[..., 0] - s[:, None] * rel[..., 1]
+        y = layer.r0[:, None, 1] + q[:, None, 1] + s[:, None] * rel[..., 0] + c[:, None] * rel[..., 1]
+        i, j = layer.bi[cand], layer.bj[cand]
+        ax = layer.r0[j] + q[j, :2] - layer.r0[i] - q[i, :2]
+        ax /= np.hypot(ax[:, 0], ax[:, 1])[:, None]
+        pi = np.nanmax(x[i] * ax[:, None, 0] + y[i] * ax[:, None, 1], axis=1)
+        pj = np.nanmin(x[j] * ax[:, None, 0] + y[j] * ax[:, None, 1], axis=1)
+        for b in cand[pi > pj]:
+            out[b] = contact_force_pair(layer, q, b)
+        return out
+
+    def forces(q, v, eps, intact):
+        per_beam = beam_forces(layer, q, eps, intact) + contacts(q, intact)
+        F = np.zeros((layer.n, 3))
+        np.add.at(F, layer.bi, per_beam[:, 0])
+        np.add.at(F, layer.bj, per_beam[:, 1])
+        F[:, :2] -= layer.Ds * q[:, :2]
+        F[:, :2] -= layer.gamma * layer.mass[:, None] * v[:, :2]
+        F[:, 2] -= layer.gamma * layer.J * v[:, 2]
+        return F
+
+    dt = params.dt
+    r = [np.array(q0, float)] + [np.zeros_like(q0) for _ in range(5)]
+    intact = np.asarray(intact, bool).copy()
+    inv_m = np.stack([1 / layer.mass, 1 / layer.mass, 1 / layer.J], axis=1)
+    free = layer.free[:, None]
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        r0, r1, r2, r3, r4, r5 = r
+        p = [r0 + r1 + r2 + r3 + r4 + r5, r1 + 2 * r2 + 3 * r3 + 4 * r4 + 5 * r5,
+             r2 + 3 * r3 + 6 * r4 + 10 * r5, r3 + 4 * r4 + 10 * r5, r4 + 5 * r5, r5]
+        F = forces(p[0], p[1] / dt, eps, intact)
+        corr = F * inv_m * (dt * dt / 2) - p[2]
+        r = [np.where(free, pk + c * corr, rk) for pk, c, rk in zip(p, GEAR_C, r)]
+        crit = criterion(layer, r[0], eps, params.tension_only)
+        intact &= ~(crit >= 1.0)
+    return (time.perf_counter() - t0) / n_steps

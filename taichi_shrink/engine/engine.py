@@ -84,6 +84,9 @@ class Engine:
         self.beam_inv_eps_th2 = ti.field(real, max(B, 1))
         self.beam_inv_theta_th = ti.field(real, max(B, 1))
         self.beam_contact_k = ti.field(real, max(B, 1))
+        self.beam_gap_axis = ti.field(vec2, max(B, 1))
+        self.beam_gap0 = ti.field(real, max(B, 1))
+        self.beam_gap_arm = ti.field(vec2, max(B, 1))
         # ---- evolving state
         self.q = [ti.field(vec3, N) for _ in range(self.order)]
         self.polygon_force = ti.field(vec3, N)        #: (F_x, F_y, M) [dyn, dyn cm]
@@ -113,7 +116,8 @@ class Engine:
                      "polygon_Ds", "polygon_gamma", "polygon_vert_offset", "polygon_vert_rel",
                      "polygon_beam_offset", "polygon_beam_slot", "beam_i", "beam_j", "beam_sample",
                      "beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
-                     "beam_inv_theta_th", "beam_contact_k", "beam_slot_i", "beam_slot_j"):
+                     "beam_inv_theta_th", "beam_contact_k", "beam_slot_i", "beam_slot_j",
+                     "beam_gap_axis", "beam_gap0", "beam_gap_arm"):
             arr = np.asarray(getattr(m, name))
             if arr.shape[0] == 0:
                 continue
@@ -279,39 +283,62 @@ class Engine:
         return V, nv, c
 
     @ti.func
+    def may_touch(self, b):
+        """False when polygons i and j are surely apart: along the initial edge normal,
+        polygon i reaches at most gap0 + (u_i . n) + |phi_i| arm_i beyond its rest extent
+        and j at least -(|phi_j| arm_j) + (u_j . n) (a rotation by phi moves a vertex at
+        distance r by at most |phi| r). Skips the exact overlap for open cracks."""
+        i, j = self.beam_i[b], self.beam_j[b]
+        n = self.beam_gap_axis[b]
+        qi, qj = self.q[0][i], self.q[0][j]
+        arm = self.beam_gap_arm[b]
+        reach = (self.beam_gap0[b] + qi[0] * n[0] + qi[1] * n[1] + ti.abs(qi[2]) * arm[0]
+                 - (qj[0] * n[0] + qj[1] * n[1]) + ti.abs(qj[2]) * arm[1])
+        return reach >= 0.0
+
+    @ti.func
     def contact_force(self, b):
-        """F = Y A_ov / L_ij, normal to the contact line, applied at its middle."""
+        """Contact of the two polygons of a broken beam (MODEL §3), zero when apart."""
         if not self.beam_intact[b]:
-            i, j = self.beam_i[b], self.beam_j[b]
-            P, n_p, c_i = self.polygon_vertices(i)
-            Q, n_q, c_j = self.polygon_vertices(j)
-            # separating-axis quick test along the chord
-            axis = (c_j - c_i).normalized()
-            max_p = -1e30
-            min_q = 1e30
-            for k in range(n_p):
-                max_p = ti.max(max_p, P[k, 0] * axis[0] + P[k, 1] * axis[1])
-            for k in range(n_q):
-                min_q = ti.min(min_q, Q[k, 0] * axis[0] + Q[k, 1] * axis[1])
             f_i = ti.Vector([0.0, 0.0, 0.0])
             f_j = ti.Vector([0.0, 0.0, 0.0])
-            if max_p > min_q:
-                area, centroid = overlap_polygon(P, n_p, Q, n_q)
-                if area > 0.0:
-                    count, p1, p2 = boundary_crossings(P, n_p, Q, n_q)
-                    normal = axis
-                    point = centroid
-                    if count >= 2 and (p2 - p1).norm() > 0.0:
-                        line = (p2 - p1).normalized()
-                        normal = ti.Vector([-line[1], line[0]])
-                        if normal.dot(c_j - c_i) < 0.0:
-                            normal = -normal
-                        point = 0.5 * (p1 + p2)
-                    F = self.beam_contact_k[b] * area * normal   # force on j
-                    f_j = ti.Vector([F[0], F[1], cross2(point - c_j, F)])
-                    f_i = ti.Vector([-F[0], -F[1], cross2(point - c_i, -F)])
+            if self.may_touch(b):
+                f_i, f_j = self.overlap_force(b)
             self.slot_force[self.beam_slot_i[b]] = f_i
             self.slot_force[self.beam_slot_j[b]] = f_j
+
+    @ti.func
+    def overlap_force(self, b):
+        """F = Y A_ov / L_ij, normal to the contact line, applied at its middle."""
+        i, j = self.beam_i[b], self.beam_j[b]
+        P, n_p, c_i = self.polygon_vertices(i)
+        Q, n_q, c_j = self.polygon_vertices(j)
+        # separating-axis test along the chord before the exact overlap
+        axis = (c_j - c_i).normalized()
+        max_p = -1e30
+        min_q = 1e30
+        for k in range(n_p):
+            max_p = ti.max(max_p, P[k, 0] * axis[0] + P[k, 1] * axis[1])
+        for k in range(n_q):
+            min_q = ti.min(min_q, Q[k, 0] * axis[0] + Q[k, 1] * axis[1])
+        f_i = ti.Vector([0.0, 0.0, 0.0])
+        f_j = ti.Vector([0.0, 0.0, 0.0])
+        if max_p > min_q:
+            area, centroid = overlap_polygon(P, n_p, Q, n_q)
+            if area > 0.0:
+                count, p1, p2 = boundary_crossings(P, n_p, Q, n_q)
+                normal = axis
+                point = centroid
+                if count >= 2 and (p2 - p1).norm() > 0.0:
+                    line = (p2 - p1).normalized()
+                    normal = ti.Vector([-line[1], line[0]])
+                    if normal.dot(c_j - c_i) < 0.0:
+                        normal = -normal
+                    point = 0.5 * (p1 + p2)
+                F = self.beam_contact_k[b] * area * normal   # force on j
+                f_j = ti.Vector([F[0], F[1], cross2(point - c_j, F)])
+                f_i = ti.Vector([-F[0], -F[1], cross2(point - c_i, -F)])
+        return f_i, f_j
 
     @ti.func
     def substrate_force(self, p, u):

@@ -66,6 +66,9 @@ class Model:
     beam_inv_eps_th2: np.ndarray  #: (B,) 1 / eps_th^2
     beam_inv_theta_th: np.ndarray  #: (B,) 1 / Theta_th [1/rad]
     beam_contact_k: np.ndarray   #: (B,) Y / L_ij = Y (1/R_i + 1/R_j) [dyn/cm^3]
+    beam_gap_axis: np.ndarray    #: (B, 2) unit normal of the initial shared edge, from i to j
+    beam_gap0: np.ndarray        #: (B,) max_i(v . axis) - min_j(v . axis) at rest [cm] (0: touching)
+    beam_gap_arm: np.ndarray     #: (B, 2) largest vertex distance from the centroid of i, of j [cm]
     polygon_offset: np.ndarray   #: (S+1,) first polygon of each sample
     beam_offset: np.ndarray      #: (S+1,) first beam of each sample
 
@@ -147,6 +150,23 @@ def assemble(samples: list[SampleSpec]) -> Model:
         put("beam_inv_eps_th2", 1.0 / np.maximum(spec.eps_th, tiny * p.eps_th) ** 2)
         put("beam_inv_theta_th", 1.0 / np.maximum(spec.theta_th, tiny * p.theta_th_rad))
         put("beam_contact_k", p.Y * (1.0 / lat.polygon_radius[lat.beam_i] + 1.0 / lat.polygon_radius[lat.beam_j]))
+        # a cheap, rigorous separation test for contacts (see Engine.contact_force)
+        e = lat.beam_edge[:, 1] - lat.beam_edge[:, 0]
+        axis = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
+        axis *= np.sign(np.einsum("ij,ij->i", axis, lat.polygon_centroid[lat.beam_j]
+                                  - lat.polygon_centroid[lat.beam_i]))[:, None]
+        hi, lo, arm = np.empty(b), np.empty(b), np.empty(n)
+        for k in range(n):
+            v = lat.polygon(k)
+            arm[k] = np.hypot(*(v - lat.polygon_centroid[k]).T).max()
+        for idx in range(b):
+            vi = lat.polygon(lat.beam_i[idx]) - lat.polygon_centroid[lat.beam_i[idx]]
+            vj = lat.polygon(lat.beam_j[idx]) - lat.polygon_centroid[lat.beam_j[idx]]
+            hi[idx] = (vi @ axis[idx]).max() + lat.polygon_centroid[lat.beam_i[idx]] @ axis[idx]
+            lo[idx] = (vj @ axis[idx]).min() + lat.polygon_centroid[lat.beam_j[idx]] @ axis[idx]
+        put("beam_gap_axis", axis)
+        put("beam_gap0", hi - lo)
+        put("beam_gap_arm", np.stack([arm[lat.beam_i], arm[lat.beam_j]], axis=1))
         n_off.append(base + n)
         b_off.append(b_off[-1] + b)
 
@@ -174,4 +194,5 @@ def assemble(samples: list[SampleSpec]) -> Model:
         beam_l0=cat["beam_l0"], beam_Db=cat["beam_Db"], beam_beta=cat["beam_beta"],
         beam_d=cat["beam_d"], beam_inv_eps_th2=cat["beam_inv_eps_th2"],
         beam_inv_theta_th=cat["beam_inv_theta_th"], beam_contact_k=cat["beam_contact_k"],
+        beam_gap_axis=cat["beam_gap_axis"], beam_gap0=cat["beam_gap0"], beam_gap_arm=cat["beam_gap_arm"],
         polygon_offset=np.array(n_off), beam_offset=np.array(b_off))
