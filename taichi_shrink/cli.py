@@ -149,8 +149,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="taichi-shrink", description=__doc__.split("\n")[0] + " "
-                                     "Shrinkage-induced cracking of a thin brittle layer (discrete element model).")
+    parser = argparse.ArgumentParser(
+        prog="taichi-shrink",
+        description="Shrinkage-induced cracking and fragmentation of a thin brittle layer on a substrate "
+                    "(discrete element model, MODEL.md). Options of 'run' are the model parameters; "
+                    "a TOML config file takes the same names as keys.")
     parser.add_argument("--version", action="version", version=f"taichi-shrink {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -185,6 +188,17 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser("render", help="draw a picture of a run file at a strain")
         add_render_arguments(p)
         p.set_defaults(func=cmd_render)
+    try:
+        from .sweep.cli import add_report_arguments, add_sweep_arguments, cmd_report, cmd_sweep
+    except ImportError:
+        pass
+    else:
+        p = sub.add_parser("sweep", help="run ensembles over parameter lists (resumable, local pool or Dask)")
+        add_sweep_arguments(p)
+        p.set_defaults(func=cmd_sweep)
+        p = sub.add_parser("report", help="draw the paper's figures and the table from a sweep folder")
+        add_report_arguments(p)
+        p.set_defaults(func=cmd_report)
     try:
         from .bench import add_bench_arguments, cmd_bench
     except ImportError:
