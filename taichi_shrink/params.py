@@ -86,6 +86,11 @@ class Params:
         "", lo=0.0, lo_open=True))
     relax_max_steps: int = field(default=200_000, metadata=_meta(
         "protocol 'relax': most time steps spent relaxing one strain increment", "", lo=1))
+    elastic_speedup: float = field(default=10.0, metadata=_meta(
+        "protocol 'rate': before the first break, while every beam's criterion is below "
+        "elastic_below, the strain rises this many times faster (1: off)", "", lo=1.0, hi=1000.0))
+    elastic_below: float = field(default=0.5, metadata=_meta(
+        "criterion level up to which the elastic stage is fast-forwarded", "", lo=0.0, hi=1.0))
     # --- numerics (MODEL §5) ---
     dt: float = field(default=2e-6, metadata=_meta("time step", "s", lo=0.0, lo_open=True))
     integrator: str = field(default="gear5", metadata=_meta(

@@ -245,21 +245,41 @@ class Simulation:
                 rs.next_ckpt += self._ckpt_every
 
     def _run_rate(self, until: float, show) -> None:
+        """eps_n = base + n * inc. Normally base = 0 and inc = strain_rate * dt; during a
+        fast-forwarded elastic stage inc is elastic_speedup times larger (one segment,
+        ended for good at the first chunk whose largest criterion reaches elastic_below)."""
         p0, rs = self.params[0], self._rs
         per_step = p0.strain_rate * p0.dt
-        n_final = _first_step_at(until, per_step)
-        while self.n < n_final:
-            targets = [n_final, self.n + p0.check_every, _first_step_at(rs.next_record, per_step)]
-            targets += [_first_step_at(o.next_strain(), per_step) for o in self._observers
-                        if math.isfinite(o.next_strain())]
+        if not hasattr(rs, "seg"):
+            fast = p0.elastic_speedup > 1.0 and self.n == 0
+            rs.seg = (0.0, per_step * (p0.elastic_speedup if fast else 1.0), fast)
+        self.engine.take_max_criterion()
+
+        def first_step(target: float) -> int:
+            base, inc, _ = rs.seg
+            n = max(int(math.ceil((target - base) / inc)), self.n)
+            while n > self.n and base + (n - 1) * inc >= target:
+                n -= 1
+            while base + n * inc < target:
+                n += 1
+            return n
+
+        while self.strain < until:
+            targets = [first_step(until), self.n + p0.check_every, first_step(rs.next_record)]
+            targets += [first_step(o.next_strain()) for o in self._observers if math.isfinite(o.next_strain())]
             if rs.snaps:
-                targets.append(_first_step_at(rs.snaps[0], per_step))
+                targets.append(first_step(rs.snaps[0]))
             if self._ckpt is not None:
-                targets.append(_first_step_at(rs.next_ckpt, per_step))
+                targets.append(first_step(rs.next_ckpt))
             n_to = max(min(targets), self.n + 1)
-            self.engine.advance(self.n, n_to - self.n, per_step, 0.0)
+            base, inc, fast = rs.seg
+            self.engine.advance(self.n, n_to - self.n, inc, base)
             self.n = n_to
-            self.strain = self.n * per_step
+            self.strain = base + self.n * inc
+            if fast and (self.engine.take_max_criterion() >= p0.elastic_below or self.engine.broken_counts().any()):
+                # back to the real rate: continue eps linearly from here
+                rs.seg = (self.strain - self.n * per_step, per_step, False)
+                log.debug("elastic stage fast-forwarded up to strain %.6g (step %d)", self.strain, self.n)
             if self.strain >= rs.next_record:
                 self._record()
             self._after_chunk()
@@ -309,7 +329,7 @@ class Simulation:
         arrays.update({name: getattr(e, name).to_numpy() for name in self._STATE_FIELDS})
         meta = {"params": [p.to_json() for p in self.params], "n": self.n, "strain": self.strain,
                 "hist": rs.hist, "snap_rows": rs.snap_rows, "snaps": rs.snaps,
-                "next_record": rs.next_record, "rec_k": rs.rec_k, "next_ckpt": rs.next_ckpt, "relax_k": rs.relax_k,
+                "next_record": rs.next_record, "rec_k": rs.rec_k, "seg": getattr(rs, "seg", None), "next_ckpt": rs.next_ckpt, "relax_k": rs.relax_k,
                 "until": self._until}
         arrays["meta"] = np.frombuffer(pickle.dumps(meta), dtype=np.uint8)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -346,6 +366,8 @@ class Simulation:
         rs.hist, rs.snap_rows, rs.snaps = meta["hist"], meta["snap_rows"], meta["snaps"]
         rs.next_record, rs.next_ckpt, rs.relax_k = meta["next_record"], meta["next_ckpt"], meta["relax_k"]
         rs.rec_k = meta["rec_k"]
+        if meta.get("seg") is not None:
+            rs.seg = meta["seg"]
         log.info("resuming from %s at strain %.6g (step %d)", path, self.strain, self.n)
 
     def _results(self, hist, snap_rows, wall) -> list[RunResult]:

@@ -164,3 +164,16 @@ def test_checkpoint_resume_is_bit_identical(ti_f64, tmp_path, protocol):
         simulate(p, checkpoint=ck, checkpoint_every=0.004, observers=[_Crash(0.021)])
     with pytest.raises(ts.InputFileError, match="other parameters"):
         simulate(p.replace(seed=10), checkpoint=ck, resume=True)
+
+
+@pytest.mark.parametrize("delta", [0.0, 0.6])
+def test_fast_forwarded_elastic_stage_leaves_the_cracks_unchanged(ti_f64, delta):
+    base = dict(L=10, until=0.03, delta=delta, seed=2, strain_rate=0.5)
+    slow = simulate(Params(**base, elastic_speedup=1.0))
+    fast = simulate(Params(**base, elastic_speedup=10.0))
+    assert fast.steps < slow.steps
+    assert fast.onset_strain == pytest.approx(slow.onset_strain, rel=1e-4)
+    grid = np.linspace(0, 0.03, 31)
+    nb_slow = [(slow.broken_at <= e).mean() for e in grid]
+    nb_fast = [(fast.broken_at <= e).mean() for e in grid]
+    np.testing.assert_allclose(nb_fast, nb_slow, atol=0.01)

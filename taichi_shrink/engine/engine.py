@@ -102,6 +102,7 @@ class Engine:
         self.beam_theta = ti.field(real, max(B, 1))
         self.sample_broken = ti.field(ti.i32, S)
         self.sample_bad = ti.field(ti.i32, S)
+        self.max_criterion = ti.field(real, ())   #: largest criterion of an intact beam since reset
         self.n_beams = B
         self.n_polygons = N
         # Taichi's CPU thread pool costs ~0.1 ms per parallel loop here: below this
@@ -144,6 +145,7 @@ class Engine:
         self.beam_theta.fill(0)
         self.sample_broken.fill(0)
         self.sample_bad.fill(0)
+        self.max_criterion[None] = 0
         if self.model.n_beams == 0:
             self.beam_intact.fill(0)
 
@@ -386,6 +388,7 @@ class Engine:
                                              self.beam_inv_theta_th[b], self.tension_only)
             self.beam_eps_b[b] = eps_b
             self.beam_theta[b] = ti.max(ti.abs(th_i), ti.abs(th_j))
+            ti.atomic_max(self.max_criterion[None], crit)   # max: order-independent
             if crit >= 1.0:
                 self.beam_intact[b] = 0
                 self.beam_broken_at[b] = eps
@@ -459,6 +462,12 @@ class Engine:
         m = self.model
         ke = 0.5 * (m.polygon_mass * (v[:, 0] ** 2 + v[:, 1] ** 2) + m.polygon_inertia * v[:, 2] ** 2)
         return np.array([ke[m.polygon_offset[s]:m.polygon_offset[s + 1]].sum() for s in range(m.n_samples)])
+
+    def take_max_criterion(self) -> float:
+        """Largest breaking criterion of an intact beam since the last call."""
+        v = float(self.max_criterion[None])
+        self.max_criterion[None] = 0
+        return v
 
     def broken_counts(self) -> np.ndarray:
         return self.sample_broken.to_numpy().astype(np.int64)

@@ -22,7 +22,7 @@ from .physics import MAX_VERTS
 __all__ = ["Model", "SampleSpec", "assemble", "BATCH_SHARED"]
 
 #: parameters that every sample of a batch must share (loading and numerics)
-BATCH_SHARED = ("protocol", "strain_rate", "until", "relax_step", "relax_tol", "relax_max_steps",
+BATCH_SHARED = ("protocol", "strain_rate", "elastic_speedup", "elastic_below", "until", "relax_step", "relax_tol", "relax_max_steps",
                 "dt", "integrator", "precision", "record_every", "check_every", "tension_only",
                 "contacts", "arch", "threads", "max_displacement")
 
