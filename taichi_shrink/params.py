@@ -76,7 +76,7 @@ class Params:
     protocol: str = field(default="rate", metadata=_meta(
         "'rate': strain = strain_rate * t; 'relax': raise the strain in steps of relax_step "
         "and relax each step until the kinetic energy is below relax_tol", choices=("rate", "relax")))
-    strain_rate: float = field(default=1.0, metadata=_meta(
+    strain_rate: float = field(default=0.5, metadata=_meta(
         "shrinkage rate s of the natural beam length (protocol 'rate')", "1/s", lo=0.0, lo_open=True))
     until: float = field(default=0.05, metadata=_meta("final imposed strain", "", lo=0.0, lo_open=True, hi=0.5))
     relax_step: float = field(default=2e-4, metadata=_meta(

@@ -66,3 +66,34 @@ def test_console_script_and_argparse_errors():
     assert r.returncode == 0 and "--delta" in r.stdout and "--strain-rate" in r.stdout
     r = subprocess.run([exe, "run", "--L", "abc", "--out", "x.h5"], capture_output=True, text=True)
     assert r.returncode == 2 and "--L" in r.stderr
+
+
+def test_demo_writes_run_file_movie_stills_and_summary(ti_f64, tmp_path, capsys):
+    out = tmp_path / "demo-output"
+    rc = main(["demo", "--L", "8", "--until", "0.03", "--out-dir", str(out), "-q"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "onset strain" in text and "broken fraction" in text and "steps/s" in text
+    assert (out / "demo.h5").is_file()
+    import imageio
+    reader = imageio.get_reader(out / "demo.mp4")
+    n = sum(1 for _ in reader)
+    assert n >= 100
+    stills = sorted(out.glob("*.png"))
+    assert len(stills) == 5
+    with h5py.File(out / "demo.h5") as f:
+        assert f["snapshots/strain"].shape == (5,)
+
+
+def test_render_and_analyze_from_the_run_file(ti_f64, tmp_path, capsys):
+    run = tmp_path / "r.h5"
+    assert main(["run", "--L", "8", "--until", "0.03", "--delta", "0.4", "--snapshot-at", "0.025",
+                 "--out", str(run), "-q"]) == 0
+    for mode in ("fragments", "cracks", "lattice", "strain"):
+        png = tmp_path / f"{mode}.png"
+        assert main(["render", str(run), "--at", "0.025", "--mode", mode, "--out", str(png)]) == 0
+        assert png.stat().st_size > 1000
+    csv = tmp_path / "stats.csv"
+    assert main(["analyze", str(run), "--strains", "0.02,0.025,0.03", "--out", str(csv)]) == 0
+    lines = csv.read_text().splitlines()
+    assert len(lines) == 4 and lines[0].startswith("strain,broken_fraction,")

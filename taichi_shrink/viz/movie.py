@@ -1,0 +1,375 @@
+"""Frames to files: MP4 movies streamed through ffmpeg, PNG stills, and the live output
+that the run loop drives while the simulation runs.
+
+- :class:`MovieWriter` pipes RGB frames to ffmpeg (imageio-ffmpeg's bundled binary) as
+  H.264 (libx264), yuv420p, ``+faststart``: an MP4 a browser plays. Frames are not kept in
+  memory. The movie is written under a temporary name beside the target and renamed when
+  closed, so a file under the final name is always whole.
+- :func:`write_png` writes a still atomically (temporary file + rename).
+- :class:`LiveOutput` decides at which strains it wants a state (:meth:`LiveOutput.next_strain`),
+  renders it (:class:`~taichi_shrink.viz.frames.FrameRenderer`) and appends it to the movie
+  and/or writes the snapshot stills.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import OutputPathError, ParameterError
+from ..lattice import Lattice
+from ..runfile import check_writable
+
+__all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUFFIXES"]
+
+log = logging.getLogger(__name__)
+
+#: file name endings accepted for movies (all MP4 containers)
+MOVIE_SUFFIXES = (".mp4", ".m4v")
+
+
+def _publish(tmp: str | Path, path: Path) -> None:
+    """Give a finished temporary file the usual permissions (mkstemp makes it 0600) and
+    move it to its name."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)
+    os.replace(tmp, path)
+
+
+def _check_movie_path(path: str | Path) -> Path:
+    p = Path(path)
+    if p.suffix.lower() not in MOVIE_SUFFIXES:
+        raise ParameterError(f"movie file {str(p)!r}: the name must end in {' or '.join(MOVIE_SUFFIXES)} "
+                             f"(an H.264 MP4 is written)")
+    return check_writable(p, "movie file")
+
+
+def _check_frame(frame: np.ndarray, size: tuple[int, int] | None = None) -> np.ndarray:
+    f = np.asarray(frame)
+    if f.dtype != np.uint8 or f.ndim != 3 or f.shape[2] != 3:
+        raise ParameterError(f"a frame must be an (H, W, 3) uint8 array; got {f.dtype} {f.shape}")
+    if size is not None and f.shape[:2] != size:
+        raise ParameterError(f"frame of {f.shape[1]} x {f.shape[0]} pixels; this movie's frames are "
+                             f"{size[1]} x {size[0]}")
+    return np.ascontiguousarray(f)
+
+
+class MovieWriter:
+    """Streams RGB frames into an H.264 MP4.
+
+    Parameters
+    ----------
+    path : the movie file (``.mp4``); checked and its folder created at construction
+    fps : frames per second of the movie (> 0)
+    crf : x264 constant rate factor (quality, 0-51, lower is better)
+
+    ffmpeg starts with the first frame (its size fixes the movie's; width and height must
+    be even for yuv420p). Use as a context manager or call :meth:`close`.
+    """
+
+    def __init__(self, path: str | Path, fps: float = 30, *, crf: int = 20) -> None:
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
+            raise ParameterError(f"parameter 'fps' = {fps!r} is out of range; allowed: 0 < fps")
+        self.path = _check_movie_path(path)
+        self.fps = float(fps)
+        self.crf = int(crf)
+        self.n_frames = 0
+        self.size: tuple[int, int] | None = None     # (H, W)
+        self._gen = None
+        self._tmp: Path | None = None
+        self._closed = False
+
+    def _start(self, height: int, width: int) -> None:
+        import imageio_ffmpeg
+        if height % 2 or width % 2:
+            raise ParameterError(f"movie frames must have even width and height for yuv420p; "
+                                 f"got {width} x {height} pixels")
+        fd, tmp = tempfile.mkstemp(prefix="." + self.path.stem + ".", suffix=".tmp" + self.path.suffix,
+                                   dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._gen = imageio_ffmpeg.write_frames(
+            str(self._tmp), (width, height), fps=self.fps, codec="libx264", pix_fmt_in="rgb24",
+            pix_fmt_out="yuv420p", quality=None, macro_block_size=1, ffmpeg_log_level="error",
+            output_params=["-crf", str(self.crf), "-preset", "veryfast", "-movflags", "+faststart"])
+        self._gen.send(None)
+        self.size = (height, width)
+
+    def append(self, frame: np.ndarray) -> None:
+        """Add one (H, W, 3) uint8 frame; every frame must have the first one's size."""
+        if self._closed:
+            raise ParameterError(f"movie {str(self.path)!r} is already closed")
+        f = _check_frame(frame, self.size)
+        if self._gen is None:
+            self._start(*f.shape[:2])
+        self._gen.send(f)
+        self.n_frames += 1
+
+    def close(self) -> Path | None:
+        """Finish the movie and move it to its name; returns the path (None: no frames)."""
+        if self._closed:
+            return self.path if self.n_frames else None
+        self._closed = True
+        if self._gen is None:
+            log.warning("movie %s: no frames, nothing written", self.path)
+            return None
+        try:
+            self._gen.close()
+            _publish(self._tmp, self.path)
+        except BaseException:
+            self._discard()
+            raise
+        log.info("wrote movie %s (%d frames, %g fps)", self.path, self.n_frames, self.fps)
+        return self.path
+
+    def _discard(self) -> None:
+        if self._tmp is not None:
+            try:
+                self._tmp.unlink()
+            except OSError:
+                pass
+
+    def __enter__(self) -> "MovieWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        # a movie of a run that failed half-way is still a whole, playable file
+        self.close()
+
+
+def write_png(path: str | Path, frame: np.ndarray) -> Path:
+    """Write an (H, W, 3) uint8 frame as PNG, atomically (temporary file + rename). The
+    bytes depend on the pixels only (no time stamp)."""
+    import imageio.v3 as iio
+    f = _check_frame(frame)
+    p = check_writable(path, "image file")
+    fd, tmp = tempfile.mkstemp(prefix="." + p.name + ".", suffix=".tmp", dir=p.parent)
+    os.close(fd)
+    try:
+        iio.imwrite(tmp, f, extension=".png")
+        _publish(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return p
+
+
+def snapshot_name(mode: str, strain: float) -> str:
+    """File name of the still of ``mode`` at a requested snapshot ``strain``."""
+    return f"{mode}_eps{strain:.6f}.png"
+
+
+def _get(state: Any, name: str):
+    if isinstance(state, Mapping):
+        return state.get(name)
+    return getattr(state, name, None)
+
+
+class LiveOutput:
+    """Movie frames and snapshot stills taken while the simulation runs.
+
+    The run loop asks :meth:`next_strain` and calls :meth:`update` with the state at the
+    first time step whose strain is >= that value; :meth:`close` at the end.
+
+    Parameters
+    ----------
+    lattice, eps_th : the layer and its beams' breaking strains (see FrameRenderer)
+    movie : the MP4 to write (None: no movie)
+    fps : frames per second of the movie
+    frame_every : imposed-strain interval between movie frames (default ``until / 200``);
+        frames at strains 0, frame_every, 2 frame_every, ... up to ``until``
+    mode : rendering mode of the movie and the stills (``strain``, ``cracks``,
+        ``fragments``, ``lattice``)
+    snapshot_at : strains at which to write PNG stills (with the colour bar in mode
+        ``strain``), named :func:`snapshot_name` in ``snapshot_dir`` (default: the current
+        folder)
+    width : frame width [pixels] (default ~10 px per lattice unit)
+    until : final strain of the run (checks ``snapshot_at``; ends the frame series)
+    """
+
+    def __init__(self, lattice: Lattice, eps_th: np.ndarray | float, *, movie: str | Path | None = None,
+                 fps: float = 30, frame_every: float | None = None, mode: str = "strain",
+                 snapshot_at: Iterable[float] = (), snapshot_dir: str | Path | None = None,
+                 width: int | None = None, until: float | None = None) -> None:
+        self.lattice = lattice
+        self.eps_th = eps_th
+        self.movie_path = None if movie is None else Path(movie)
+        self.fps = fps
+        self.frame_every = frame_every
+        self.mode = mode
+        self.snapshot_at = tuple(snapshot_at)
+        self.snapshot_dir = Path(".") if snapshot_dir is None else Path(snapshot_dir)
+        self.width = width
+        self.until = until
+        self._validated = False
+        self._renderer = None
+        self._writer: MovieWriter | None = None
+        self._next_frame = math.inf
+        self._pending: list[float] = []
+        self.written: list[Path] = []     #: snapshot stills written so far
+        self._closed = False
+
+    # ------------------------------------------------------------- checking
+    def validate(self) -> "LiveOutput":
+        """Check everything that can fail before the simulation starts (mode, width, fps,
+        frame interval, snapshot strains against ``until``, writable movie and snapshot
+        paths); raises ParameterError / OutputPathError. Returns self."""
+        if self._validated:
+            return self
+        from .frames import check_mode, check_width
+        check_mode(self.mode)
+        self.width = check_width(self.width, self.lattice.L)
+        until = self.until
+        if until is not None and (not isinstance(until, (int, float)) or not math.isfinite(until) or until <= 0):
+            raise ParameterError(f"parameter 'until' = {until!r} is out of range; allowed: 0 < until")
+        strains = []
+        for s in self.snapshot_at:
+            if isinstance(s, bool) or not isinstance(s, (int, float, np.floating)) or not math.isfinite(s) or s < 0:
+                raise ParameterError(f"parameter 'snapshot_at' = {s!r} is not allowed; give strains >= 0")
+            if until is not None and s > until * (1 + 1e-12):
+                raise ParameterError(f"parameter 'snapshot_at' = {s:g} is beyond 'until' = {until:g}; "
+                                     f"allowed: 0 <= snapshot_at <= until")
+            strains.append(float(s))
+        names = [snapshot_name(self.mode, s) for s in strains]
+        if len(set(names)) != len(names):
+            raise ParameterError(f"parameter 'snapshot_at' = {', '.join(f'{s:g}' for s in strains)} "
+                                 f"repeats a strain")
+        self._pending = sorted(strains)
+        if self._pending:
+            d = self.snapshot_dir
+            try:
+                d.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise OutputPathError(f"snapshot directory {str(d)!r} cannot be created: "
+                                      f"{exc.strerror or exc}") from None
+            if not d.is_dir() or not os.access(d, os.W_OK):
+                raise OutputPathError(f"snapshot directory {str(d)!r} cannot be written")
+        if self.movie_path is not None:
+            fe = self.frame_every
+            if fe is None:
+                if until is None:
+                    raise ParameterError("parameter 'frame_every' must be given when 'until' is not")
+                fe = until / 200.0
+            if isinstance(fe, bool) or not isinstance(fe, (int, float)) or not math.isfinite(fe) or fe <= 0:
+                raise ParameterError(f"parameter 'frame_every' = {fe!r} is out of range; allowed: 0 < frame_every")
+            self.frame_every = float(fe)
+            self._writer = MovieWriter(self.movie_path, self.fps)   # checks fps and the path
+            import imageio_ffmpeg
+            try:
+                imageio_ffmpeg.get_ffmpeg_exe()
+            except RuntimeError as exc:
+                raise OutputPathError(f"movie file {str(self.movie_path)!r}: ffmpeg is not available "
+                                      f"({exc})") from None
+            self._next_frame = 0.0
+        self._validated = True
+        return self
+
+    # -------------------------------------------------------------- running
+    @property
+    def n_frames(self) -> int:
+        """Movie frames written so far."""
+        return 0 if self._writer is None else self._writer.n_frames
+
+    def _slack(self, target: float) -> float:
+        # strains are sums of floating-point steps: accept a state a hair below a target
+        return 1e-9 * max(abs(target), self.frame_every or 0.0, 1e-12)
+
+    def next_strain(self) -> float:
+        """The next strain at which a state is wanted (inf: none)."""
+        if not self._validated:
+            self.validate()
+        nxt = self._next_frame
+        if self._pending:
+            nxt = min(nxt, self._pending[0])
+        return nxt - self._slack(nxt) if math.isfinite(nxt) else math.inf
+
+    def update(self, state: Any) -> None:
+        """Render ``state`` for every movie frame / snapshot due at its strain.
+
+        ``state`` has (as attributes or keys) ``strain``, ``displacement`` (N, 2) [cm],
+        ``rotation`` (N,) [rad], ``broken`` (B,) bool, ``beam_strain`` (B,) and
+        ``broken_fraction``.
+        """
+        if self._closed:
+            raise ParameterError("this live output is closed")
+        if not self._validated:
+            self.validate()
+        strain = float(_get(state, "strain"))
+        frame_due = math.isfinite(self._next_frame) and \
+            strain >= self._next_frame - self._slack(self._next_frame)
+        snaps = []
+        while self._pending and strain >= self._pending[0] - self._slack(self._pending[0]):
+            snaps.append(self._pending.pop(0))
+        if not frame_due and not snaps:
+            return
+        kw = dict(displacement=_get(state, "displacement"), rotation=_get(state, "rotation"),
+                  broken=_get(state, "broken"), beam_strain=_get(state, "beam_strain"), strain=strain,
+                  broken_fraction=_get(state, "broken_fraction"))
+        for key in ("displacement", "rotation"):
+            if kw[key] is not None and not np.all(np.isfinite(kw[key])):
+                # a blown-up state: leave the error to the simulation's own checks
+                log.warning("state at strain %.6g has non-finite %s: no frame drawn", strain, key)
+                return
+        renderer = self._get_renderer()
+        if frame_due:
+            self._writer.append(renderer.render(self.mode, **kw))
+            # the first frame strictly after this state (a state a hair below a frame's
+            # strain counts as that frame)
+            k = math.floor((strain + self._slack(strain)) / self.frame_every) + 1
+            nxt = k * self.frame_every
+            if self.until is not None and nxt > self.until * (1 + 1e-9) + self._slack(self.until):
+                nxt = math.inf
+            self._next_frame = nxt
+        for s in snaps:
+            frame = renderer.render(self.mode, colorbar=(self.mode == "strain"), **kw)
+            path = write_png(self.snapshot_dir / snapshot_name(self.mode, s), frame)
+            self.written.append(path)
+            log.info("wrote snapshot %s (strain %.6g)", path, strain)
+
+    def prepare(self) -> "LiveOutput":
+        """Validate, build the renderer and compile its kernels now (one throw-away frame of
+        the rest state), so that none of it falls inside the simulation's timing. Needs
+        Taichi initialised. Optional: the first :meth:`update` does it otherwise."""
+        self.validate()
+        if self._writer is not None or self._pending:
+            b = self.lattice.n_beams
+            self._get_renderer().render(self.mode, beam_strain=np.zeros(b), broken=np.zeros(b, dtype=bool))
+        return self
+
+    def _get_renderer(self):
+        if self._renderer is None:
+            from .frames import FrameRenderer
+            self._renderer = FrameRenderer(self.lattice, self.eps_th, self.width)
+        return self._renderer
+
+    def close(self) -> None:
+        """Finish the movie; warn about snapshot strains never reached."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._writer is not None:
+                self._writer.close()
+        finally:
+            if self._renderer is not None:
+                self._renderer.close()
+                self._renderer = None
+        if self._pending:
+            log.warning("snapshot strains never reached: %s", ", ".join(f"{s:g}" for s in self._pending))
+
+    def __enter__(self) -> "LiveOutput":
+        return self.validate()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()

@@ -1,0 +1,126 @@
+"""``taichi-shrink render`` from a run file alone, end to end on a tiny layer."""
+
+import argparse
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+import taichi_shrink.runtime as runtime
+from taichi_shrink.errors import InputFileError, OutputPathError, ParameterError
+from taichi_shrink.lattice import build_lattice
+from taichi_shrink.params import Params
+from taichi_shrink.runfile import RunData, write_run
+from taichi_shrink.viz.cli import add_render_arguments, cmd_render, lattice_from_run, parse_strains
+
+L = 6
+
+
+@pytest.fixture(scope="module")
+def ti_cpu():
+    return runtime.init(arch="cpu", threads=2, precision="f64")
+
+
+@pytest.fixture(scope="module")
+def lattice():
+    return build_lattice(Params(L=L, a=0.8, seed=4))
+
+
+@pytest.fixture(scope="module")
+def run_file(lattice, tmp_path_factory):
+    """A run file with a made-up history: beams break at strains spread over (0.01, 0.05),
+    one snapshot stored at strain 0.02."""
+    rng = np.random.default_rng(5)
+    n, b = lattice.n_polygons, lattice.n_beams
+    broken_at = np.where(rng.random(b) < 0.6, rng.uniform(0.01, 0.05, b), np.nan)
+    eps_th = np.full(b, 0.03)
+    s_broken = np.nan_to_num(broken_at, nan=np.inf) <= 0.02
+    snap = {"strain": np.array([0.02]),
+            "displacement": rng.normal(0, 0.02, (1, n, 2)),
+            "rotation": rng.normal(0, 0.01, (1, n)),
+            "beam_strain": np.where(s_broken, np.nan, rng.uniform(0, 0.03, b))[None]}
+    data = RunData(
+        params={"L": L, "rho": 5.0, "eps_th": 0.03},
+        lattice={"seeds": lattice.seeds, "area": lattice.polygon_area, "centroid": lattice.polygon_centroid,
+                 "mass": 5.0 * lattice.polygon_area, "inertia": 5.0 * lattice.polygon_inertia_area,
+                 "radius": lattice.polygon_radius, "boundary": lattice.polygon_boundary,
+                 "vert_offset": lattice.polygon_vert_offset, "verts": lattice.polygon_verts},
+        beams={"i": lattice.beam_i, "j": lattice.beam_j, "edge": lattice.beam_edge,
+               "l0": lattice.beam_l0, "eps_th": eps_th, "broken_at": broken_at},
+        history={"strain": np.linspace(0, 0.05, 11), "broken": np.zeros(11)},
+        snapshots=snap, attrs={"final_strain": 0.05})
+    path = tmp_path_factory.mktemp("run") / "run.h5"
+    write_run(path, data)
+    return path, data
+
+
+def parse(*argv):
+    parser = argparse.ArgumentParser(prog="taichi-shrink render")
+    add_render_arguments(parser)
+    return parser.parse_args([str(a) for a in argv])
+
+
+def test_lattice_round_trips_through_the_run_file(lattice, run_file):
+    from taichi_shrink.runfile import read_run
+    again = lattice_from_run(read_run(run_file[0]))
+    assert again.L == L and again.n_beams == lattice.n_beams
+    assert np.array_equal(again.polygon_verts, lattice.polygon_verts)
+    assert np.array_equal(again.beam_edge, lattice.beam_edge)
+    assert np.allclose(again.polygon_inertia_area, lattice.polygon_inertia_area)
+
+
+@pytest.mark.parametrize("mode", ["fragments", "cracks", "lattice"])
+def test_render_modes_from_broken_at(ti_cpu, lattice, run_file, tmp_path, mode):
+    from taichi_shrink.viz.frames import FrameRenderer
+    path, data = run_file
+    out = tmp_path / "pics" / f"{mode}.png"
+    assert cmd_render(parse(path, "--at", 0.03, "--mode", mode, "--out", out, "--width", 192)) == 0
+    img = iio.imread(out)
+    broken = np.nan_to_num(data.beams["broken_at"], nan=np.inf) <= 0.03
+    want = FrameRenderer(lattice, 0.03, width=192).render(mode, broken=broken, strain=0.03)
+    assert np.array_equal(img, want)
+
+
+def test_render_strain_needs_a_stored_snapshot(ti_cpu, run_file, tmp_path):
+    path, data = run_file
+    out = tmp_path / "s.png"
+    assert cmd_render(parse(path, "--at", 0.02 + 1e-12, "--mode", "strain", "--out", out, "--colorbar")) == 0
+    img = iio.imread(out)
+    assert img.shape[0] == 256 and img.shape[1] > 256
+    with pytest.raises(ParameterError, match=r"'at' = 0.025.*only at strains 0.02"):
+        cmd_render(parse(path, "--at", 0.025, "--mode", "strain", "--out", out))
+
+
+def test_render_is_reproducible(ti_cpu, run_file, tmp_path):
+    path, _ = run_file
+    for name in ("a.png", "b.png"):
+        cmd_render(parse(path, "--at", 0.04, "--out", tmp_path / name))
+    assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+
+
+def test_render_bad_inputs(ti_cpu, run_file, tmp_path):
+    path, _ = run_file
+    out = tmp_path / "x.png"
+    with pytest.raises(ParameterError, match=r"'mode' = 'heat'.*strain, cracks, fragments, lattice"):
+        cmd_render(parse(path, "--at", 0.02, "--mode", "heat", "--out", out))
+    with pytest.raises(ParameterError, match=r"beyond the final strain 0.05"):
+        cmd_render(parse(path, "--at", 0.07, "--out", out))
+    with pytest.raises(ParameterError, match=r"\.png"):
+        cmd_render(parse(path, "--at", 0.02, "--out", tmp_path / "x.jpg"))
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    with pytest.raises(OutputPathError, match="output image"):
+        cmd_render(parse(path, "--at", 0.02, "--out", blocker / "x.png"))
+    with pytest.raises(InputFileError, match="does not exist"):
+        cmd_render(parse(tmp_path / "missing.h5", "--at", 0.02, "--out", out))
+    with pytest.raises(ParameterError, match="'width'"):
+        cmd_render(parse(path, "--at", 0.02, "--out", out, "--width", 99))
+    assert not out.exists()
+
+
+def test_parse_strains():
+    assert parse_strains("0.01, 0.02,") == (0.01, 0.02)
+    with pytest.raises(ParameterError, match="snapshot-at"):
+        parse_strains("0.01,abc")
+    with pytest.raises(ParameterError, match="snapshot-at"):
+        parse_strains("-0.1")

@@ -1,0 +1,198 @@
+"""Movies and stills: the MP4 decodes with the expected frames, PNGs are reproducible, and
+bad output settings fail before the simulation starts."""
+
+import math
+import os
+from types import SimpleNamespace
+
+import imageio.v2 as iio2
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+import taichi_shrink.runtime as runtime
+from taichi_shrink.errors import OutputPathError, ParameterError
+from taichi_shrink.lattice import build_lattice
+from taichi_shrink.params import Params
+from taichi_shrink.viz.movie import LiveOutput, MovieWriter, snapshot_name, write_png
+
+
+@pytest.fixture(scope="module")
+def ti_cpu():
+    return runtime.init(arch="cpu", threads=2, precision="f64")
+
+
+@pytest.fixture(scope="module")
+def lattice():
+    return build_lattice(Params(L=6, a=0.8, seed=2))
+
+
+def frames(n, h=48, w=64):
+    out = []
+    for k in range(n):
+        f = np.zeros((h, w, 3), dtype=np.uint8)
+        f[:, : (k + 1) * w // n] = (200, 40, 40)
+        out.append(f)
+    return out
+
+
+def decode(path):
+    reader = iio2.get_reader(path, format="FFMPEG")
+    meta = reader.get_meta_data()
+    got = [np.asarray(f) for f in reader]
+    reader.close()
+    return meta, got
+
+
+def test_movie_decodes_with_all_frames(tmp_path):
+    path = tmp_path / "sub" / "m.mp4"
+    with MovieWriter(path, fps=12) as mw:
+        for f in frames(7):
+            mw.append(f)
+    assert path.is_file() and not list(path.parent.glob(".*tmp*"))
+    meta, got = decode(path)
+    assert len(got) == 7 and {g.shape for g in got} == {(48, 64, 3)}
+    assert meta["codec"] == "h264" and meta["pix_fmt"].startswith("yuv420p")
+    assert meta["fps"] == pytest.approx(12)
+    # lossy, but the content is there: frame k is red up to column (k+1) w / 7
+    assert got[0][:, :5, 0].mean() > 150 and got[0][:, -5:, 0].mean() < 60
+    assert got[6][:, -5:, 0].mean() > 150
+
+
+def test_movie_refuses_bad_frames_and_paths(tmp_path):
+    mw = MovieWriter(tmp_path / "a.mp4")
+    mw.append(frames(1)[0])
+    with pytest.raises(ParameterError, match="64 x 48"):
+        mw.append(np.zeros((50, 64, 3), dtype=np.uint8))
+    with pytest.raises(ParameterError, match="uint8"):
+        mw.append(np.zeros((48, 64, 3), dtype=np.float32))
+    mw.close()
+    odd = MovieWriter(tmp_path / "b.mp4")
+    with pytest.raises(ParameterError, match="even"):
+        odd.append(np.zeros((47, 64, 3), dtype=np.uint8))
+    with pytest.raises(ParameterError, match="mp4"):
+        MovieWriter(tmp_path / "c.gif")
+    with pytest.raises(ParameterError, match="'fps'"):
+        MovieWriter(tmp_path / "d.mp4", fps=0)
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    with pytest.raises(OutputPathError, match="movie file"):
+        MovieWriter(blocker / "e.mp4")
+
+
+def test_png_is_atomic_and_reproducible(tmp_path):
+    f = frames(3)[1]
+    a, b = write_png(tmp_path / "a.png", f), write_png(tmp_path / "b.png", f)
+    assert a.read_bytes() == b.read_bytes()
+    assert np.array_equal(iio.imread(a), f)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png"]
+    mask = os.umask(0)
+    os.umask(mask)
+    assert a.stat().st_mode & 0o777 == 0o666 & ~mask         # not mkstemp's 0600
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    with pytest.raises(OutputPathError):
+        write_png(blocker / "c.png", f)
+
+
+def fake_states(lattice, until=0.05, step=0.001, eps_th=0.03):
+    """States on a fake loading path: beams stretch with the strain and break in turn."""
+    rng = np.random.default_rng(0)
+    threshold = rng.uniform(0.3, 2.0, lattice.n_beams) * until
+    n, b = lattice.n_polygons, lattice.n_beams
+    free = ~lattice.polygon_boundary
+    for k in range(int(round(until / step)) + 1):
+        s = k * step
+        broken = threshold < s
+        u = -s * (lattice.polygon_centroid - lattice.L / 2) * free[:, None]
+        yield SimpleNamespace(strain=s, displacement=u, rotation=np.zeros(n), broken=broken,
+                              beam_strain=np.where(broken, np.nan, eps_th * s / until * np.ones(b)),
+                              broken_fraction=float(broken.mean()))
+
+
+def drive(live, states):
+    """What the run loop does: update at the first step whose strain >= next_strain()."""
+    with live:
+        for st in states:
+            if st.strain >= live.next_strain():
+                live.update(st)
+    return live
+
+
+def test_live_output_movie_and_snapshots(ti_cpu, lattice, tmp_path):
+    movie = tmp_path / "run.mp4"
+    live = LiveOutput(lattice, 0.03, movie=movie, frame_every=0.01, mode="strain",
+                      snapshot_at=(0.02, 0.035), snapshot_dir=tmp_path / "stills", until=0.05)
+    live.prepare()                               # compiles; writes nothing yet
+    assert live.n_frames == 0 and not movie.exists()
+    drive(live, fake_states(lattice))
+    assert live.n_frames == 6                    # strains 0, 0.01, ..., 0.05
+    assert math.isinf(live.next_strain())
+    meta, got = decode(movie)
+    assert len(got) == 6 and {g.shape for g in got} == {(256, 256, 3)}
+    names = sorted(p.name for p in (tmp_path / "stills").iterdir())
+    assert names == sorted([snapshot_name("strain", 0.02), snapshot_name("strain", 0.035)])
+    still = iio.imread(tmp_path / "stills" / snapshot_name("strain", 0.02))
+    assert still.shape[0] == 256 and still.shape[1] > 256          # with the colour bar
+
+
+def test_default_frame_interval_and_identical_stills(ti_cpu, lattice, tmp_path):
+    outs = []
+    for k in range(2):
+        d = tmp_path / f"s{k}"
+        live = LiveOutput(lattice, 0.03, movie=d / "m.mp4", mode="fragments", snapshot_at=[0.04],
+                          snapshot_dir=d, until=0.01 * 2)
+        with pytest.raises(ParameterError, match="beyond 'until'"):
+            live.validate()
+        live = LiveOutput(lattice, 0.03, movie=d / "m.mp4", mode="fragments", snapshot_at=[0.015],
+                          snapshot_dir=d, until=0.02)
+        drive(live, fake_states(lattice, until=0.02, step=0.0001))
+        assert live.frame_every == pytest.approx(0.02 / 200)
+        assert live.n_frames == 201
+        outs.append((d / snapshot_name("fragments", 0.015)).read_bytes())
+    assert outs[0] == outs[1]
+
+
+def test_bad_live_settings_fail_before_the_run(lattice, tmp_path):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    bad = [
+        (dict(mode="heatmap"), ParameterError, r"'mode'.*strain, cracks, fragments, lattice"),
+        (dict(movie=blocker / "m.mp4"), OutputPathError, "movie file"),
+        (dict(movie=tmp_path / "m.avi"), ParameterError, "mp4"),
+        (dict(snapshot_at=[0.01], snapshot_dir=blocker / "d"), OutputPathError, "snapshot directory"),
+        (dict(snapshot_at=[0.06]), ParameterError, r"'snapshot_at' = 0.06 is beyond 'until' = 0.05"),
+        (dict(snapshot_at=[-0.01]), ParameterError, "snapshot_at"),
+        (dict(movie=tmp_path / "m.mp4", frame_every=0.0), ParameterError, "frame_every"),
+        (dict(movie=tmp_path / "m.mp4", fps=-1), ParameterError, "'fps'"),
+        (dict(width=101), ParameterError, "'width'"),
+    ]
+    for kw, exc, match in bad:
+        kw.setdefault("until", 0.05)
+        live = LiveOutput(lattice, 0.03, **kw)
+        with pytest.raises(exc, match=match):
+            live.validate()
+    assert not list(tmp_path.glob("*.mp4"))
+    no_until = LiveOutput(lattice, 0.03, movie=tmp_path / "m.mp4")
+    with pytest.raises(ParameterError, match="frame_every"):
+        no_until.validate()
+    idle = LiveOutput(lattice, 0.03, until=0.05).validate()
+    assert math.isinf(idle.next_strain())
+
+
+def test_frames_follow_the_strain_without_duplicates(ti_cpu, lattice, tmp_path):
+    """States a hair below or past each frame's strain, and steps that jump over several
+    frames: one frame per due strain, never two for one state."""
+    live = LiveOutput(lattice, 0.03, movie=tmp_path / "m.mp4", frame_every=0.01, until=0.05).validate()
+    states = list(fake_states(lattice, until=0.05, step=0.001))
+    strains = [0.0, 0.01 - 1e-13, 0.0100001, 0.015, 0.0399999999999, 0.05]
+    seen = []
+    for s in strains:
+        st = min(states, key=lambda x: abs(x.strain - s))
+        st.strain = s
+        if s >= live.next_strain():
+            live.update(st)
+            seen.append(s)
+    live.close()
+    assert seen == [0.0, 0.01 - 1e-13, 0.0399999999999, 0.05]
+    assert live.n_frames == 4
