@@ -86,9 +86,10 @@ class Params:
         "", lo=0.0, lo_open=True))
     relax_max_steps: int = field(default=200_000, metadata=_meta(
         "protocol 'relax': most time steps spent relaxing one strain increment", "", lo=1))
-    elastic_speedup: float = field(default=10.0, metadata=_meta(
+    elastic_speedup: float = field(default=1.0, metadata=_meta(
         "protocol 'rate': before the first break, while every beam's criterion is below "
-        "elastic_below, the strain rises this many times faster (1: off)", "", lo=1.0, hi=1000.0))
+        "elastic_below, the strain rises this many times faster (1: off; in a batch the fast "
+        "stage ends for all samples at once, so batch and lone runs differ slightly)", "", lo=1.0, hi=1000.0))
     elastic_below: float = field(default=0.5, metadata=_meta(
         "criterion level up to which the elastic stage is fast-forwarded", "", lo=0.0, hi=1.0))
     # --- numerics (MODEL §5) ---

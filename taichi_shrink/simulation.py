@@ -115,6 +115,10 @@ class Simulation:
         if w > 0.5:
             log.warning("omega_max * dt = %.2f exceeds 0.5 (bound); the integration may be unstable: "
                         "reduce dt (now %g s)", w, p0.dt)
+        if p0.elastic_speedup > 1 and len(plist) > 1 and p0.protocol == "rate":
+            log.warning("elastic_speedup = %g in a batch of %d: the fast-forward ends for all samples at "
+                        "once, so each sample's result differs (within the quasi-static tolerance) from "
+                        "its result alone", p0.elastic_speedup, len(plist))
         self.n = 0           #: time steps done
         self.strain = 0.0    #: imposed strain now
 

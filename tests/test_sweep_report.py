@@ -1,0 +1,118 @@
+"""``taichi-shrink report`` on a small sweep: every figure and the table, whose numbers are
+the analysis API's for the same files."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from taichi_shrink.analysis import Ensemble, MassDistribution, fit_cutoff_powerlaw, fit_gamma, fit_lognormal
+from taichi_shrink.sweep import read_manifest
+from taichi_shrink.sweep.report import FIGURES, TABLE_COLUMNS, low_delta_strains
+
+
+def cli(*argv: str) -> int:
+    try:
+        from taichi_shrink.cli import build_parser, main
+        sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+        if "report" in sub.choices and "sweep" in sub.choices:
+            return main(list(argv))
+    except (ImportError, StopIteration):
+        pass
+    from taichi_shrink.sweep.cli import main
+    return main(list(argv))
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    d = tmp_path_factory.mktemp("report") / "sweep"
+    rc = cli("sweep", "--L", "8", "--delta", "0,0.5,1", "--samples", "3", "--until", "0.06",
+             "--strain-rate", "4", "--workers", "2", "--batch", "3", "--out", str(d), "-q")
+    assert rc == 0
+    return d
+
+
+@pytest.fixture(scope="module")
+def report(swept, tmp_path_factory):
+    out = tmp_path_factory.mktemp("figures") / "figs"
+    assert cli("report", str(swept), "--out", str(out)) == 0
+    return out
+
+
+def _eq(a, b) -> bool:
+    if isinstance(a, float) and math.isnan(a):
+        return b is None or (isinstance(b, float) and math.isnan(b))
+    return a == b
+
+
+def test_every_figure_and_the_table_are_written(report):
+    from matplotlib.image import imread
+    for name in FIGURES:
+        png = imread(report / f"{name}.png")
+        assert png.ndim == 3 and png.shape[0] > 200 and png.shape[1] > 200
+        assert (report / f"{name}.pdf").read_bytes()[:5] == b"%PDF-"
+    assert (report / "table.csv").stat().st_size > 0
+    assert sorted(p.name for p in report.iterdir()) == sorted(
+        [f"{n}.{e}" for n in FIGURES for e in ("png", "pdf")] + ["table.csv", "table.json"])
+
+
+def test_table_numbers_are_the_analysis_api_numbers(swept, report):
+    files = [str(swept / r["file"]) for r in read_manifest(swept)["runs"]]
+    table = json.loads((report / "table.json").read_text())
+    rows = table["rows"]
+    assert table["columns"] == ["delta", *TABLE_COLUMNS]
+    with open(report / "table.csv", newline="") as fh:
+        csv_rows = list(csv.DictReader(fh))
+    ens = Ensemble(grid=201).compute(files)
+    assert [g.delta for g in ens.groups] == [0.0, 0.5, 1.0] == [r["delta"] for r in rows]
+    fitted = 0
+    for g, row, crow in zip(ens.groups, rows, csv_rows):
+        want = g.summary()
+        eps_f = float(g.strains[-1])
+        masses = MassDistribution(per_decade=5.0).compute(g.files, eps_f).masses
+        ln = fit_lognormal(masses)
+        cp = fit_cutoff_powerlaw(masses, n_bootstrap=200, seed=0)
+        want.update(fit_strain=eps_f, n_fragments=len(masses), lognormal_mu=ln.mu, lognormal_mu_err=ln.mu_err,
+                    lognormal_sigma=ln.sigma, lognormal_sigma_err=ln.sigma_err, tau=cp.tau, tau_err=cp.tau_err,
+                    m_c=cp.m_c, m_c_err=cp.m_c_err, cutoff_xmin=cp.xmin)
+        for k in ("delta", *TABLE_COLUMNS):
+            w = want[k].item() if isinstance(want[k], np.generic) else want[k]
+            assert _eq(w, row[k]), (g.delta, k, w, row[k])
+            assert _eq(w, float(crow[k]) if isinstance(w, float) else type(w)(crow[k])), (k, w, crow[k])
+        fitted += math.isfinite(cp.tau)
+    assert fitted == 3 and all(r["n_runs"] == 3 for r in rows)
+    pos = [g for g in ens.groups if g.delta > 0]
+    gf = fit_gamma([g.delta for g in pos], [g.M_av_max for g in pos], [g.M_av_max_sem for g in pos])
+    assert table["gamma"][0]["gamma"] == gf.gamma and table["gamma"][0]["gamma_err"] == gf.gamma_err
+
+
+def test_low_delta_strains_lie_past_eps_c():
+    s = low_delta_strains(0.03, 0.05)
+    assert np.allclose(s, [0.035, 0.04, 0.045, 0.05])
+    assert list(low_delta_strains(float("nan"), 0.05)) == [0.05]
+
+
+@pytest.mark.parametrize("what", ["missing", "empty", "file-out"])
+def test_bad_report_input_one_line_nothing_written(swept, tmp_path, capsys, what):
+    src, out = swept, tmp_path / "figs"
+    if what == "missing":
+        src = tmp_path / "no-such-sweep"
+    elif what == "empty":
+        src = tmp_path / "empty"
+        src.mkdir()
+    else:
+        out = tmp_path / "a-file"
+        out.write_text("x")
+    rc = cli("report", str(src), "--out", str(out))
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("taichi-shrink: error:") and "\n" not in err
+    assert str(src if what != "file-out" else out) in err
+    if what != "file-out":
+        assert not out.exists()
+    else:
+        assert out.read_text() == "x"
