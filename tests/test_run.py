@@ -12,7 +12,7 @@ import taichi_shrink as ts
 from taichi_shrink import NumericalInstabilityError, Params
 from taichi_shrink.simulation import simulate, simulate_batch
 
-SMALL = dict(L=8, until=0.032, record_every=1e-3)
+SMALL = dict(L=8, until=0.032, record_every=1e-3, strain_rate=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +70,7 @@ def test_batch_equals_each_sample_alone(ti_f64):
 
 
 def test_parallel_and_serial_kernels_agree(ti_f64):
-    p = Params(**SMALL, delta=0.5, seed=2)
+    p = Params(L=8, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
     a = simulate(p, serial=True)
     b = simulate(p, serial=False)
     np.testing.assert_array_equal(a.broken_at, b.broken_at)
@@ -79,7 +79,8 @@ def test_parallel_and_serial_kernels_agree(ti_f64):
 _SCRIPT = """
 import sys, taichi_shrink as ts
 ts.init(threads=int(sys.argv[1]))
-ts.simulate(ts.Params(L=8, until=0.03, delta=0.4, seed=3), sys.argv[2], serial=sys.argv[3] == "serial")
+ts.simulate(ts.Params(L=8, until=0.026, strain_rate=2.0, delta=0.4, seed=3), sys.argv[2],
+            serial=sys.argv[3] == "serial")
 """
 
 
@@ -148,7 +149,7 @@ class _Crash:
 
 @pytest.mark.parametrize("protocol", ["rate", "relax"])
 def test_checkpoint_resume_is_bit_identical(ti_f64, tmp_path, protocol):
-    p = Params(L=8, until=0.03, delta=0.5, seed=9, protocol=protocol, relax_step=5e-4)
+    p = Params(L=8, until=0.03, delta=0.5, seed=9, protocol=protocol, relax_step=5e-4, strain_rate=1.0)
     ref = simulate(p)
     ck = tmp_path / "run.ckpt"
     with pytest.raises(KeyboardInterrupt):
@@ -168,7 +169,7 @@ def test_checkpoint_resume_is_bit_identical(ti_f64, tmp_path, protocol):
 
 @pytest.mark.parametrize("delta", [0.0, 0.6])
 def test_fast_forwarded_elastic_stage_leaves_the_cracks_unchanged(ti_f64, delta):
-    base = dict(L=10, until=0.03, delta=delta, seed=2, strain_rate=0.5)
+    base = dict(L=10, until=0.03, delta=delta, seed=2, strain_rate=1.0)
     slow = simulate(Params(**base, elastic_speedup=1.0))
     fast = simulate(Params(**base, elastic_speedup=10.0))
     assert fast.steps < slow.steps
