@@ -15,6 +15,12 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+import os as _os  # noqa: E402
+
+# Taichi prints a banner to stdout when imported; keep the command's output clean
+# (set ENABLE_TAICHI_HEADER_PRINT=1 to see it).
+_os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
+
 from .errors import (InputFileError, NumericalInstabilityError, OutputPathError,  # noqa: E402
                      ParameterError, TaichiShrinkError)
 from .params import Params, load_params  # noqa: E402

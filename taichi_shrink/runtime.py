@@ -8,6 +8,8 @@ compiled kernel is dropped).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import os
 
@@ -43,15 +45,20 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
         return _STATE
     if _STATE is not None:
         ti.reset()
+    ti.set_logging_level(ti.WARN)   # no "Starting on arch" banner
     fp = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug, random_seed=0, fast_math=False,
                   log_level=ti.WARN, offline_cache=True)
-    if arch == "cpu":
-        ti.init(arch=ti.cpu, cpu_max_num_threads=want["threads"], **kwargs)
-    else:
-        ti.init(arch=ti.cuda, **kwargs)
-        if ti.lang.impl.current_cfg().arch != ti.cuda:
-            raise ParameterError("parameter 'arch' = 'cuda' is not available on this machine (no CUDA device)")
+    banner = io.StringIO()      # ti.init prints "[Taichi] Starting on arch=..." to stdout
+    with contextlib.redirect_stdout(banner):
+        if arch == "cpu":
+            ti.init(arch=ti.cpu, cpu_max_num_threads=want["threads"], **kwargs)
+        else:
+            ti.init(arch=ti.cuda, **kwargs)
+    log.debug(banner.getvalue().strip())
+    if arch == "cuda" and ti.lang.impl.current_cfg().arch != ti.cuda:
+        ti.reset()
+        raise ParameterError("parameter 'arch' = 'cuda' is not available on this machine (no CUDA device)")
     _STATE = want
     log.debug("taichi initialised: %s", want)
     return _STATE

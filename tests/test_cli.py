@@ -97,3 +97,21 @@ def test_render_and_analyze_from_the_run_file(ti_f64, tmp_path, capsys):
     assert main(["analyze", str(run), "--strains", "0.02,0.025,0.03", "--out", str(csv)]) == 0
     lines = csv.read_text().splitlines()
     assert len(lines) == 4 and lines[0].startswith("strain,broken_fraction,")
+
+
+def test_cuda_switch_runs_or_says_it_is_unavailable(tmp_path):
+    exe = shutil.which("taichi-shrink")
+    r = subprocess.run([exe, "run", "--L", "6", "--until", "0.01", "--arch", "cuda", "--out",
+                        str(tmp_path / "c.h5"), "-q"], capture_output=True, text=True)
+    if r.returncode == 0:   # a machine with a GPU: the same run on the CUDA backend
+        assert (tmp_path / "c.h5").is_file()
+    else:
+        assert r.returncode == 2 and "'arch' = 'cuda' is not available" in r.stderr
+        assert not (tmp_path / "c.h5").exists()
+
+
+def test_no_taichi_banner_on_stdout(tmp_path):
+    exe = shutil.which("taichi-shrink")
+    r = subprocess.run([exe, "run", "--L", "6", "--until", "0.01", "--out", str(tmp_path / "r.h5"), "-q"],
+                       capture_output=True, text=True, check=True)
+    assert r.stdout.splitlines()[0].startswith("run file")
