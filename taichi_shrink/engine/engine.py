@@ -183,16 +183,15 @@ class Engine:
         for k in range(count):
             n = n0 + 1 + k
             eps = eps_base + ti.f64(n) * eps_per_step
+            # the same per-element functions as step(), in four passes instead of six
             for p in range(self.n_polygons):
                 self.predict_polygon(p)
             for b in range(self.n_beams):
-                self.beam_force(b, eps)
-            if ti.static(self.contacts):
-                for b in range(self.n_beams):
-                    self.contact_force(b)
+                self.beam_force(b, eps)            # intact beams (zero for broken ones)
+                if ti.static(self.contacts):
+                    self.contact_force(b)          # broken beams
             for p in range(self.n_polygons):
                 self.gather_polygon(p)
-            for p in range(self.n_polygons):
                 self.integrate_polygon(p)
             for b in range(self.n_beams):
                 self.break_beam(b, eps, n)
