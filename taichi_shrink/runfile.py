@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +43,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from .atomic import atomic_write
 from .errors import InputFileError, OutputPathError
 
 __all__ = ["RunData", "write_run", "read_run", "versions", "check_writable", "FORMAT", "FORMAT_VERSION"]
@@ -100,12 +100,7 @@ def check_writable(path: str | Path, what: str = "output file") -> Path:
 def write_run(path: str | Path, data: RunData) -> Path:
     """Write ``data`` atomically to ``path`` (temporary file + rename)."""
     p = check_writable(path, "run file")
-    fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)   # mkstemp makes 0600; a run file is an ordinary file
-    try:
+    with atomic_write(p) as tmp:
         with h5py.File(tmp, "w", track_order=False) as f:
             f.attrs["format"] = FORMAT
             f.attrs["format_version"] = FORMAT_VERSION
@@ -118,13 +113,6 @@ def write_run(path: str | Path, data: RunData) -> Path:
                 for k in sorted(content):
                     g.create_dataset(k, data=np.asarray(content[k]))
             f.attrs["complete"] = True
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
     return p
 
 

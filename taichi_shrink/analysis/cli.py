@@ -30,13 +30,13 @@ import csv
 import logging
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
+from ..atomic import atomic_write
 from ..errors import ParameterError
 from ..runfile import check_writable
 from .network import BeamNetwork
@@ -136,9 +136,7 @@ def write_table(out: str | os.PathLike, table: dict[str, np.ndarray],
     """Write the columns to ``out`` (.csv or .h5/.hdf5), atomically (temporary file + rename)."""
     fmt = _out_format(out)
     p = check_writable(out, "output table")
-    fd, tmp = tempfile.mkstemp(prefix=p.name + ".", suffix=".tmp", dir=p.parent)
-    os.close(fd)
-    try:
+    with atomic_write(p) as tmp:
         if fmt == "csv":
             n = len(table["strain"])
             with open(tmp, "w", newline="", encoding="utf-8") as fh:
@@ -163,16 +161,6 @@ def write_table(out: str | os.PathLike, table: dict[str, np.ndarray],
                                              dtype=h5py.string_dtype("utf-8"))
                         else:
                             g.create_dataset(c, data=v)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)          # mkstemp makes 0600; give a normal file mode
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
     return p
 
 

@@ -1,0 +1,33 @@
+"""Atomic file output: write to a temporary file beside the target, rename when done."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+__all__ = ["atomic_write"]
+
+
+@contextmanager
+def atomic_write(path: str | Path, *, hidden: bool = False) -> Iterator[str]:
+    """Yield a temporary file name in ``path``'s folder. When the block ends without an
+    error the file gets an ordinary mode (0666 less the umask; mkstemp makes 0600) and is
+    renamed to ``path``; on any error (or interrupt) it is removed and ``path`` is untouched."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=("." if hidden else "") + p.name + ".", suffix=".tmp", dir=p.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
