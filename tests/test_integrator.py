@@ -3,7 +3,6 @@
 import math
 
 import numpy as np
-import pytest
 
 from taichi_shrink import Params
 from taichi_shrink.engine import Engine, SampleSpec, assemble
@@ -30,7 +29,6 @@ def _oscillator_error(integrator: str, dt: float, zeta: float = 0.3) -> float:
         d = [x0, 0.0]
         for _ in range(4):
             d.append(-w0**2 * d[-2] - gamma * d[-1])
-        arrs = []
         for k, f in enumerate(eng.q):
             a = np.zeros((9, 3))
             a[4, 0] = d[k] * dt**k / math.factorial(k)
