@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import logging
 import sys
 import time
@@ -148,6 +149,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+#: subcommands that live with their subpackage: (module, name, add-arguments, command, help)
+_SUBCOMMANDS = (
+    (".analysis.cli", "analyze", "add_analyze_arguments", "cmd_analyze",
+     "fragment statistics of run files at chosen strains"),
+    (".viz.cli", "render", "add_render_arguments", "cmd_render", "draw a picture of a run file at a strain"),
+    (".sweep.cli", "sweep", "add_sweep_arguments", "cmd_sweep",
+     "run ensembles over parameter lists (resumable, local pool or Dask)"),
+    (".sweep.cli", "report", "add_report_arguments", "cmd_report",
+     "draw the paper's figures and the table from a sweep folder"),
+    (".bench", "bench", "add_bench_arguments", "cmd_bench", "time the full time step"),
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="taichi-shrink",
@@ -172,41 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)
 
-    try:
-        from .analysis.cli import add_analyze_arguments, cmd_analyze
-    except ImportError:
-        pass
-    else:
-        p = sub.add_parser("analyze", help="fragment statistics of run files at chosen strains")
-        add_analyze_arguments(p)
-        p.set_defaults(func=cmd_analyze)
-    try:
-        from .viz.cli import add_render_arguments, cmd_render
-    except ImportError:
-        pass
-    else:
-        p = sub.add_parser("render", help="draw a picture of a run file at a strain")
-        add_render_arguments(p)
-        p.set_defaults(func=cmd_render)
-    try:
-        from .sweep.cli import add_report_arguments, add_sweep_arguments, cmd_report, cmd_sweep
-    except ImportError:
-        pass
-    else:
-        p = sub.add_parser("sweep", help="run ensembles over parameter lists (resumable, local pool or Dask)")
-        add_sweep_arguments(p)
-        p.set_defaults(func=cmd_sweep)
-        p = sub.add_parser("report", help="draw the paper's figures and the table from a sweep folder")
-        add_report_arguments(p)
-        p.set_defaults(func=cmd_report)
-    try:
-        from .bench import add_bench_arguments, cmd_bench
-    except ImportError:
-        pass
-    else:
-        p = sub.add_parser("bench", help="time the full time step")
-        add_bench_arguments(p)
-        p.set_defaults(func=cmd_bench)
+    for module, name, add, cmd, helptext in _SUBCOMMANDS:
+        mod = importlib.import_module(module, __package__)
+        p = sub.add_parser(name, help=helptext)
+        getattr(mod, add)(p)
+        p.set_defaults(func=getattr(mod, cmd))
     return parser
 
 

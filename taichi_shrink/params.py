@@ -207,8 +207,8 @@ def _check(f: dataclasses.Field, value: Any) -> Any:
     return value
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML config file into a dict of parameter values (keys checked)."""
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; top-level keys with ``-`` spelled ``_`` (keys not checked)."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -218,7 +218,13 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
-    data = {k.replace("-", "_"): v for k, v in data.items()}
+    return {k.replace("-", "_"): v for k, v in data.items()}
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML config file into a dict of parameter values (keys checked)."""
+    p = Path(path)
+    data = load_toml(p)
     for k, v in data.items():
         if isinstance(v, dict):
             raise ParameterError(f"config file {str(p)!r}: key {k!r} is a table; parameters are plain keys")

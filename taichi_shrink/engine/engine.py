@@ -72,7 +72,6 @@ class Engine:
         self.polygon_vert_offset = ti.field(ti.i32, N + 1)
         self.polygon_vert_rel = ti.field(vec2, max(V, 1))
         self.polygon_beam_offset = ti.field(ti.i32, N + 1)
-        self.polygon_beam_slot = ti.field(ti.i32, max(2 * B, 1))
         self.beam_i = ti.field(ti.i32, max(B, 1))
         self.beam_j = ti.field(ti.i32, max(B, 1))
         self.beam_sample = ti.field(ti.i32, max(B, 1))
@@ -115,7 +114,7 @@ class Engine:
         m = self.model
         for name in ("polygon_r0", "polygon_mass", "polygon_inertia", "polygon_free", "polygon_sample",
                      "polygon_Ds", "polygon_gamma", "polygon_vert_offset", "polygon_vert_rel",
-                     "polygon_beam_offset", "polygon_beam_slot", "beam_i", "beam_j", "beam_sample",
+                     "polygon_beam_offset", "beam_i", "beam_j", "beam_sample",
                      "beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
                      "beam_inv_theta_th", "beam_contact_k", "beam_slot_i", "beam_slot_j",
                      "beam_gap_axis", "beam_gap0", "beam_gap_arm"):

@@ -155,15 +155,15 @@ def assemble(samples: list[SampleSpec]) -> Model:
         axis = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
         axis *= np.sign(np.einsum("ij,ij->i", axis, lat.polygon_centroid[lat.beam_j]
                                   - lat.polygon_centroid[lat.beam_i]))[:, None]
-        hi, lo, arm = np.empty(b), np.empty(b), np.empty(n)
-        for k in range(n):
-            v = lat.polygon(k)
-            arm[k] = np.hypot(*(v - lat.polygon_centroid[k]).T).max()
-        for idx in range(b):
-            vi = lat.polygon(lat.beam_i[idx]) - lat.polygon_centroid[lat.beam_i[idx]]
-            vj = lat.polygon(lat.beam_j[idx]) - lat.polygon_centroid[lat.beam_j[idx]]
-            hi[idx] = (vi @ axis[idx]).max() + lat.polygon_centroid[lat.beam_i[idx]] @ axis[idx]
-            lo[idx] = (vj @ axis[idx]).min() + lat.polygon_centroid[lat.beam_j[idx]] @ axis[idx]
+        rel = np.full((n, MAX_VERTS, 2), np.nan)      # vertices about the centroid, NaN-padded
+        slot = np.arange(len(lat.polygon_verts)) - lat.polygon_vert_offset[owner]
+        rel[owner, slot] = lat.polygon_verts - lat.polygon_centroid[owner]
+        arm = np.nanmax(np.hypot(rel[..., 0], rel[..., 1]), axis=1)
+        bi_, bj_ = lat.beam_i, lat.beam_j
+        hi = (np.nanmax(np.einsum("bkd,bd->bk", rel[bi_], axis), axis=1)
+              + np.einsum("bd,bd->b", lat.polygon_centroid[bi_], axis))
+        lo = (np.nanmin(np.einsum("bkd,bd->bk", rel[bj_], axis), axis=1)
+              + np.einsum("bd,bd->b", lat.polygon_centroid[bj_], axis))
         put("beam_gap_axis", axis)
         put("beam_gap0", hi - lo)
         put("beam_gap_arm", np.stack([arm[lat.beam_i], arm[lat.beam_j]], axis=1))

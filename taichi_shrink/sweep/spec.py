@@ -37,8 +37,6 @@ import json
 import math
 import os
 import re
-import tempfile
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -46,7 +44,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from ..errors import InputFileError, OutputPathError, ParameterError
-from ..params import Params
+from ..atomic import atomic_write
+from ..params import Params, load_toml
 
 __all__ = ["SweepSpec", "RunSpec", "parse_list", "run_name", "format_value", "run_seed",
            "load_sweep_config", "check_directory", "write_manifest", "read_manifest",
@@ -431,15 +430,7 @@ def load_sweep_config(path: str | Path) -> tuple[dict[str, Any], dict[str, list]
     Returns (scalars, axes, sweep options).
     """
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParameterError(f"config file {str(p)!r} cannot be read: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
-    data = {k.replace("-", "_"): v for k, v in data.items()}
+    data = load_toml(p)
     sweep = data.pop("sweep", {})
     if not isinstance(sweep, dict):
         raise ParameterError(f"config file {str(p)!r}: 'sweep' must be a table ([sweep])")
@@ -535,19 +526,8 @@ def write_manifest(spec: SweepSpec, directory: str | Path, batches: Sequence[Seq
     except OSError as exc:
         raise OutputPathError(f"option '--out' = {str(d)!r} cannot be created: {exc.strerror or exc}") from None
     target = d / MANIFEST
-    fd, tmp = tempfile.mkstemp(prefix=MANIFEST + ".", suffix=".tmp", dir=d)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+    with atomic_write(target) as tmp:
+        with open(tmp, "w", encoding="utf-8") as fh:
             json.dump(spec.manifest(batches, batch_dependent), fh, indent=1, sort_keys=False)
             fh.write("\n")
-        os.replace(tmp, target)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
     return target
