@@ -88,11 +88,12 @@ class Simulation:
     params : one :class:`Params` or a list (one per sample; they must share the loading
         and numerics parameters, see :data:`taichi_shrink.engine.BATCH_SHARED`).
     lattices : optional prebuilt lattices (default: built from each sample's parameters).
-    serial : force the serial (True) or parallel (False) kernel mode; default by size.
+    serial : force the team kernel (True) or the per-step kernels (False); default by size.
+    team : threads of the team kernel (default: the runtime's threads, at most the cores).
     """
 
     def __init__(self, params: Params | Sequence[Params], lattices: Sequence[Lattice] | None = None,
-                 *, serial: bool | None = None) -> None:
+                 *, serial: bool | None = None, team: int | None = None) -> None:
         plist = [params] if isinstance(params, Params) else list(params)
         if not plist:
             raise ParameterError("a batch needs at least one sample")
@@ -110,7 +111,8 @@ class Simulation:
             eps_th, theta_th = draw_thresholds(lat.n_beams, p)
             self.specs.append(SampleSpec(p, lat, eps_th, theta_th))
         self.model = assemble(self.specs)
-        self.engine = Engine(self.model, p0.dt, p0.integrator, p0.tension_only, p0.contacts, serial=serial)
+        self.engine = Engine(self.model, p0.dt, p0.integrator, p0.tension_only, p0.contacts, serial=serial,
+                             team=team)
         w = self.model.omega_max() * p0.dt
         if w > 0.5:
             log.warning("omega_max * dt = %.2f exceeds 0.5 (bound); the integration may be unstable: "
@@ -365,6 +367,7 @@ class Simulation:
             f.from_numpy(arrays[f"q{k}"])
         for name in self._STATE_FIELDS:
             getattr(e, name).from_numpy(arrays[name])
+        e.q_corrected.copy_from(e.q[0])        # between steps they are equal
         self.n, self.strain = meta["n"], meta["strain"]
         rs = self._rs
         rs.hist, rs.snap_rows, rs.snaps = meta["hist"], meta["snap_rows"], meta["snaps"]
@@ -419,10 +422,11 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
                    observers: Iterable[Observer] = (), snapshot_at: Sequence[float] = (),
                    progress: bool = False, serial: bool | None = None,
                    checkpoint: str | Path | None = None, checkpoint_every: float | None = None,
-                   resume: bool = False) -> list[RunResult]:
+                   resume: bool = False, team: int | None = None) -> list[RunResult]:
     """Run several samples as one system; write each to its run file (if given).
 
-    ``checkpoint``, ``checkpoint_every`` (strain) and ``resume``: see :meth:`Simulation.run`.
+    ``checkpoint``, ``checkpoint_every`` (strain) and ``resume``: see :meth:`Simulation.run`;
+    ``serial``, ``team``: see :class:`Simulation` (the result does not depend on them).
     """
     outs = list(outs) if outs is not None else [None] * len(params)
     if len(outs) != len(params):
@@ -430,7 +434,7 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
     for o in outs:
         if o is not None:
             check_writable(o, "run file")
-    sim = Simulation(list(params), serial=serial)
+    sim = Simulation(list(params), serial=serial, team=team)
     results = sim.run(observers=observers, snapshot_at=snapshot_at, progress=progress,
                       checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
     for r, o in zip(results, outs):
@@ -443,8 +447,9 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
 def simulate(params: Params, out: str | Path | None = None, *, observers: Iterable[Observer] = (),
              snapshot_at: Sequence[float] = (), progress: bool = False,
              serial: bool | None = None, checkpoint: str | Path | None = None,
-             checkpoint_every: float | None = None, resume: bool = False) -> RunResult:
+             checkpoint_every: float | None = None, resume: bool = False,
+             team: int | None = None) -> RunResult:
     """Run one sample (a batch of one) and write its run file to ``out`` (if given)."""
     return simulate_batch([params], [out], observers=observers, snapshot_at=snapshot_at,
                           progress=progress, serial=serial, checkpoint=checkpoint,
-                          checkpoint_every=checkpoint_every, resume=resume)[0]
+                          checkpoint_every=checkpoint_every, resume=resume, team=team)[0]

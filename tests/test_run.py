@@ -69,11 +69,44 @@ def test_batch_equals_each_sample_alone(ti_f64):
         np.testing.assert_array_equal(r.data.history["kinetic_energy"], alone.data.history["kinetic_energy"])
 
 
-def test_parallel_and_serial_kernels_agree(ti_f64):
+def test_team_kernel_agrees_exactly_with_the_straightforward_step(ti_f64):
+    """The optimised step (team kernel: merged passes, 1 or 2 threads spinning at a
+    barrier) against the straightforward one (Engine.step: six named kernels, one launch
+    each), over a whole run with cracking: the same broken_at and breaking steps, bit
+    for bit, in f64."""
     p = Params(L=8, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
-    a = simulate(p, serial=True)
-    b = simulate(p, serial=False)
-    np.testing.assert_array_equal(a.broken_at, b.broken_at)
+    straight = simulate(p, serial=False)
+    assert np.isfinite(straight.broken_at).sum() > 20           # a real crack pattern
+    for team in (1, 2):
+        opt = simulate(p, serial=True, team=team)
+        np.testing.assert_array_equal(opt.broken_at, straight.broken_at)
+        np.testing.assert_array_equal(opt.data.beams["broken_step"], straight.data.beams["broken_step"])
+        np.testing.assert_array_equal(opt.data.history["kinetic_energy"],
+                                      straight.data.history["kinetic_energy"])
+
+
+_F32_SCRIPT = """
+import json, numpy as np, taichi_shrink as ts
+ts.init(precision="f32", threads=2)
+p = ts.Params(L=8, until=0.026, strain_rate=2.0, delta=0.5, seed=2, precision="f32")
+a = ts.simulate(p, serial=True, team=2)
+b = ts.simulate(p, serial=False)
+print(json.dumps({"same": bool(np.array_equal(a.broken_at, b.broken_at, equal_nan=True)),
+                  "onset": a.onset_strain, "fraction": float(np.isfinite(a.broken_at).mean())}))
+"""
+
+
+def test_team_kernel_in_f32_within_tolerance_of_f64(ti_f64):
+    """In f32 the optimised and the straightforward step still agree bit for bit (same
+    functions, same order); against f64 the run agrees within the stated tolerance: onset
+    strain within 0.1 % and broken fraction within 0.02."""
+    import json
+    out = subprocess.run([sys.executable, "-c", _F32_SCRIPT], check=True, capture_output=True, text=True).stdout
+    f32 = json.loads(out.strip().splitlines()[-1])
+    assert f32["same"]
+    f64 = simulate(Params(L=8, until=0.026, strain_rate=2.0, delta=0.5, seed=2), serial=True)
+    assert f32["onset"] == pytest.approx(f64.onset_strain, rel=1e-3)
+    assert abs(f32["fraction"] - float(np.isfinite(f64.broken_at).mean())) <= 0.02
 
 
 _SCRIPT = """

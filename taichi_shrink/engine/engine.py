@@ -13,10 +13,17 @@ Static fields mirror :class:`~taichi_shrink.engine.model.Model`; the evolving st
 One time step is the composition in :meth:`Engine.step`. Forces are first computed per
 beam (both ends) and then gathered by each polygon over its beams in a fixed order, so
 the sums do not depend on the number of threads.
+
+:meth:`Engine.advance` runs chunks of steps either as that composition (one launch per
+kernel per step: the straightforward path, and the one for CUDA) or in the *team kernel*
+(:meth:`Engine._advance_team`, CPU): one launch for the whole chunk, the same per-element
+functions in two passes per step, shared by a team of threads that wait for each other at
+a spin barrier. Both give the same numbers bit for bit (tested).
 """
 
 
 import math
+import os
 
 import numpy as np
 import taichi as ti
@@ -28,8 +35,15 @@ from .physics import (MAX_VERTS, beam_kinematics, boundary_crossings, breaking_c
 
 __all__ = ["Engine", "GEAR_CORRECTOR", "SERIAL_BELOW"]
 
-#: systems with fewer polygons + beams than this run their loops serially
+#: systems with fewer polygons + beams than this run in the team kernel (Engine.advance)
 SERIAL_BELOW = 60_000
+#: most threads of the team kernel
+TEAM_MAX = 8
+#: Taichi's CPU backend hands a parallel range-for out in blocks of at least 512
+#: iterations: the team kernel's loop gives each thread its own block
+TEAM_SPREAD = 512
+#: spins a team thread waits at a barrier before it gives up (~tens of seconds)
+TEAM_PATIENCE = 1 << 30
 
 #: Gear fifth-order corrector coefficients for velocity-dependent forces (Allen & Tildesley)
 GEAR_CORRECTOR = (3.0 / 16.0, 251.0 / 360.0, 1.0, 11.0 / 18.0, 1.0 / 6.0, 1.0 / 60.0)
@@ -45,10 +59,15 @@ class Engine:
     dt : time step [s].
     integrator : "gear5" or "verlet".
     tension_only, contacts : the switches of MODEL §3–4 (fixed when kernels compile).
+    serial : run chunks of steps in the team kernel (True) or each step as the named
+        kernels of :meth:`step` (False); default by size (:data:`SERIAL_BELOW`).
+    team : threads of the team kernel; default the runtime's CPU threads, at most the
+        cores (1 on CUDA). Results do not depend on it.
     """
 
     def __init__(self, model: Model, dt: float, integrator: str = "gear5",
-                 tension_only: bool = True, contacts: bool = True, serial: bool | None = None) -> None:
+                 tension_only: bool = True, contacts: bool = True, serial: bool | None = None,
+                 team: int | None = None) -> None:
         real = real_dtype()
         self.model = model
         self.dt = float(dt)
@@ -102,13 +121,47 @@ class Engine:
         self.sample_broken = ti.field(ti.i32, S)
         self.sample_bad = ti.field(ti.i32, S)
         self.max_criterion = ti.field(real, ())   #: largest criterion of an intact beam since reset
+        #: (N,) vec3, q[0] after the corrector of the last step, kept for the breaking
+        #: check that the team kernel runs one pass later (see _advance_team)
+        self.q_corrected = ti.field(vec3, N)
+        #: team kernel: arrivals at its spin barrier, and a flag set when one timed out
+        self.team_arrived = ti.field(ti.i32, ())
+        self.team_stuck = ti.field(ti.i32, ())
+        #: (2, TEAM_MAX + 1) i32, polygon (row 0) and beam (row 1) ranges of the team threads
+        self.team_bounds = ti.field(ti.i32, (2, TEAM_MAX + 1))
         self.n_beams = B
         self.n_polygons = N
-        # Taichi's CPU thread pool costs ~0.1 ms per parallel loop here: below this
-        # much work per step, run the loops serially (fused, one launch per chunk)
+        # Taichi's CPU thread pool costs ~0.1 ms per parallel loop here (and ~1 ms to wake
+        # a sleeping thread): below this much work per step, run the steps in the team
+        # kernel (one launch per chunk of steps, see _advance_team)
         self.serial = (N + B) < SERIAL_BELOW if serial is None else bool(serial)
+        self.set_team(self._team_size(team))
         self._upload()
         self.reset()
+
+    def set_team(self, team: int) -> None:
+        """Split the polygons and the beams into ``team`` equal shares (called once: the
+        team kernel compiles for this many threads)."""
+        if not 1 <= team <= TEAM_MAX:
+            raise ValueError(f"team = {team} threads: allowed 1 to {TEAM_MAX}")
+        self.team = int(team)
+        bounds = np.zeros((2, TEAM_MAX + 1), np.int32)
+        for row, count in enumerate((self.n_polygons, self.n_beams)):
+            bounds[row, :team + 1] = [count * w // team for w in range(team + 1)]
+        self.team_bounds.from_numpy(bounds)
+
+    @staticmethod
+    def _team_size(team: int | None) -> int:
+        """Threads of the team kernel: ``team`` (default: all of the runtime's CPU threads),
+        at most the runtime's threads (more would wait forever for each other) and the
+        machine's cores (they spin while they wait)."""
+        from ..runtime import current
+        state = current() or {}
+        if state.get("arch", "cpu") != "cpu":
+            return 1
+        threads = int(state.get("threads", 1))
+        want = threads if team is None else int(team)
+        return max(1, min(want, threads, os.cpu_count() or 1, TEAM_MAX))
 
     def _upload(self) -> None:
         m = self.model
@@ -145,6 +198,7 @@ class Engine:
         self.sample_broken.fill(0)
         self.sample_bad.fill(0)
         self.max_criterion[None] = 0
+        self.q_corrected.fill(0)
         if self.model.n_beams == 0:
             self.beam_intact.fill(0)
 
@@ -166,34 +220,103 @@ class Engine:
     def advance(self, n0: int, count: int, eps_per_step: float, eps_base: float = 0.0) -> None:
         """Steps n0+1 ... n0+count at strain eps_n = eps_base + n * eps_per_step.
 
-        In serial mode one kernel launch runs all ``count`` steps (the same per-element
-        functions as :meth:`step`, hence the same result bit for bit); in parallel mode
-        each step launches the kernels of :meth:`step`.
+        In serial mode one launch of the team kernel runs all ``count`` steps (the same
+        per-element functions as :meth:`step`, hence the same result bit for bit, on any
+        number of team threads); in parallel mode each step launches the kernels of
+        :meth:`step`.
         """
+        if count <= 0:
+            return
         if self.serial:
-            self._advance_fused(n0, count, eps_per_step, eps_base)
+            self.team_arrived[None] = 0
+            self._advance_team(n0, count, eps_per_step, eps_base)
+            if self.team_stuck[None]:
+                self.team_stuck[None] = 0
+                raise RuntimeError(
+                    f"the team kernel's {self.team} threads did not all start (a barrier timed "
+                    f"out): the state is undefined; run with threads = 1")
         else:
             for n in range(n0 + 1, n0 + count + 1):
                 self.step(eps_base + n * eps_per_step, n)
 
     @ti.kernel
-    def _advance_fused(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
-        ti.loop_config(serialize=True)
-        for k in range(count):
-            n = n0 + 1 + k
-            eps = eps_base + ti.f64(n) * eps_per_step
-            # the same per-element functions as step(), in four passes instead of six
-            for p in range(self.n_polygons):
-                self.predict_polygon(p)
-            for b in range(self.n_beams):
-                self.beam_force(b, eps)            # intact beams (zero for broken ones)
-                if ti.static(self.contacts):
-                    self.contact_force(b)          # broken beams
-            for p in range(self.n_polygons):
-                self.gather_polygon(p)
-                self.integrate_polygon(p)
-            for b in range(self.n_beams):
-                self.break_beam(b, eps, n)
+    def _advance_team(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
+        """``count`` time steps in one launch, by a team of T threads that share every pass
+        (T = 1: plainly serial).
+
+        The steps of :meth:`step` in two passes per step instead of four: the breaking
+        check of step n-1 runs in the beam pass of step n, just before that beam's force
+        (from q_corrected, the corrected positions of step n-1), and the prediction of
+        step n+1 right after each polygon's corrector. Every element is computed by the
+        same functions, from the same values, as in :meth:`step`.
+
+        Each team thread owns a fixed range of polygons and of beams; a spin barrier
+        separates the passes (Taichi's pool wakes a sleeping thread in ~1 ms here, which
+        is what a launch per pass would cost). A thread waits at most ~2**31 spins, then
+        flags the launch as stuck and stops stepping.
+        """
+        T = ti.static(self.team)
+        for t in range(T * ti.static(TEAM_SPREAD)):
+            if t % ti.static(TEAM_SPREAD) == 0:
+                w = t // ti.static(TEAM_SPREAD)
+                p_lo, p_hi = self.team_range(w, ti.static(0))
+                b_lo, b_hi = self.team_range(w, ti.static(1))
+                for p in range(p_lo, p_hi):
+                    self.predict_polygon(p)
+                ok = self.team_barrier()
+                k = 0
+                while k < count and ok:
+                    n = n0 + 1 + k
+                    eps = eps_base + ti.f64(n) * eps_per_step
+                    eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
+                    crit = ti.cast(0.0, self.max_criterion.dtype)
+                    for b in range(b_lo, b_hi):
+                        if k > 0:                  # breaking check of step n - 1
+                            crit = ti.max(crit, self.check_beam(b, eps_prev, n - 1))
+                        self.beam_force(b, eps)    # intact beams (zero for broken ones)
+                        if ti.static(self.contacts):
+                            self.contact_force(b)  # broken beams
+                    ti.atomic_max(self.max_criterion[None], crit)
+                    ok = self.team_barrier()
+                    if ok:
+                        for p in range(p_lo, p_hi):
+                            self.gather_polygon(p)
+                            self.integrate_polygon(p)
+                            self.q_corrected[p] = self.q[0][p]
+                            if k + 1 < count:
+                                self.predict_polygon(p)   # of step n + 1
+                        ok = self.team_barrier()
+                    k += 1
+                if ok:                             # breaking check of the last step
+                    n_last = n0 + count
+                    eps_last = eps_base + ti.f64(n_last) * eps_per_step
+                    crit = ti.cast(0.0, self.max_criterion.dtype)
+                    for b in range(b_lo, b_hi):
+                        crit = ti.max(crit, self.check_beam(b, eps_last, n_last))
+                    ti.atomic_max(self.max_criterion[None], crit)
+
+    @ti.func
+    def team_range(self, w, what: ti.template()):
+        """[lo, hi) of team thread w's polygons (what = 0) or beams (what = 1)."""
+        return self.team_bounds[what, w], self.team_bounds[what, w + 1]
+
+    @ti.func
+    def team_barrier(self):
+        """Wait until every team thread has arrived here (a counter that only grows within
+        a launch: the k-th barrier is passed at k * T arrivals). Returns False when it
+        timed out or another thread's did (the launch is then abandoned)."""
+        ok = True
+        if ti.static(self.team > 1):
+            T = ti.static(self.team)
+            ticket = ti.atomic_add(self.team_arrived[None], 1)
+            target = (ticket // T + 1) * T
+            spins = 0
+            while ti.atomic_add(self.team_arrived[None], 0) < target and spins < ti.static(TEAM_PATIENCE):
+                spins += 1
+            if spins >= ti.static(TEAM_PATIENCE):
+                ti.atomic_or(self.team_stuck[None], 1)
+            ok = ti.atomic_or(self.team_stuck[None], 0) == 0
+        return ok
 
     # ---------------------------------------------------------------- kernels
     @ti.kernel
@@ -231,6 +354,7 @@ class Engine:
         ti.loop_config(serialize=self.serial)
         for p in range(self.n_polygons):
             self.integrate_polygon(p)
+            self.q_corrected[p] = self.q[0][p]
 
     @ti.kernel
     def break_beams(self, eps: ti.f64, n: ti.i32):
@@ -252,8 +376,8 @@ class Engine:
                 self.q[3][p] = q3 + 4 * q4 + 10 * q5
                 self.q[4][p] = q4 + 5 * q5
             else:
-                self.q[1][p] += self.q[2][p]
-                self.q[0][p] += self.q[1][p]
+                self.q[1][p] = self.q[1][p] + self.q[2][p]
+                self.q[0][p] = self.q[0][p] + self.q[1][p]
 
     @ti.func
     def beam_force(self, b, eps):
@@ -371,27 +495,35 @@ class Engine:
             if ti.static(self.order == 6):
                 corr = q2_new - self.q[2][p]
                 for k in ti.static(range(6)):
-                    self.q[k][p] += GEAR_CORRECTOR[k] * corr
+                    self.q[k][p] = self.q[k][p] + GEAR_CORRECTOR[k] * corr
             else:
                 self.q[2][p] = q2_new
-                self.q[1][p] += q2_new
+                self.q[1][p] = self.q[1][p] + q2_new
 
     @ti.func
     def break_beam(self, b, eps, n):
+        ti.atomic_max(self.max_criterion[None], self.check_beam(b, eps, n))   # max: order-free
+
+    @ti.func
+    def check_beam(self, b, eps, n):
+        """Breaking check of beam b at step n, strain eps, from q_corrected (= q[0] here
+        after the corrector); breaks it when its criterion reaches 1 (MODEL §4). Returns
+        the criterion (0 for a broken beam)."""
+        crit = ti.cast(0.0, self.max_criterion.dtype)
         if self.beam_intact[b]:
             i, j = self.beam_i[b], self.beam_j[b]
-            _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
+            _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q_corrected[i], self.q_corrected[j],
                                                     self.beam_l0[b], eps)
             crit, eps_b = breaking_criterion(ell, l, th_i, th_j, self.beam_inv_eps_th2[b],
                                              self.beam_inv_theta_th[b], self.tension_only)
             self.beam_eps_b[b] = eps_b
             self.beam_theta[b] = ti.max(ti.abs(th_i), ti.abs(th_j))
-            ti.atomic_max(self.max_criterion[None], crit)   # max: order-independent
             if crit >= 1.0:
                 self.beam_intact[b] = 0
                 self.beam_broken_at[b] = eps
                 self.beam_broken_step[b] = n
                 ti.atomic_add(self.sample_broken[self.beam_sample[b]], 1)
+        return crit
 
     @ti.kernel
     def check_state(self, max_disp: float):
@@ -433,6 +565,7 @@ class Engine:
             elif k == 1 and q1 is not None:
                 arr[:] = q1
             f.from_numpy(arr.astype(dtype))
+        self.q_corrected.copy_from(self.q[0])
 
     def forces(self) -> np.ndarray:
         """(N, 3) polygon forces and torques of the last :meth:`compute_forces`."""

@@ -364,8 +364,11 @@ def _stdout_to_devnull():
 
 
 def run_chunk(params: Sequence[Params], checkpoint: str | None = None,
-              checkpoint_every: float | None = None) -> dict[str, Any]:
+              checkpoint_every: float | None = None, team: int = 1) -> dict[str, Any]:
     """Simulate ``params`` as one batch in this process (a worker task).
+
+    ``team``: threads of the team kernel (local workers share the cores out; a Dask
+    worker, one per core by convention, uses one).
 
     Returns ``data`` (one :class:`~taichi_shrink.runfile.RunData` per run, not written),
     ``wall`` and ``cpu`` seconds, ``steps``, ``worker`` (host:pid) and ``resumed`` (True
@@ -388,7 +391,7 @@ def run_chunk(params: Sequence[Params], checkpoint: str | None = None,
         if checkpoint is not None:
             kw = dict(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=True)
         try:
-            results = simulate_batch(params, **kw)
+            results = simulate_batch(params, team=team, **kw)
         except InputFileError:
             if not resumed:
                 raise
@@ -396,7 +399,7 @@ def run_chunk(params: Sequence[Params], checkpoint: str | None = None,
             log.warning("checkpoint %s cannot be used; starting the batch afresh", checkpoint)
             Path(checkpoint).unlink(missing_ok=True)
             resumed = False
-            results = simulate_batch(params, **kw)
+            results = simulate_batch(params, team=team, **kw)
         return {"data": [r.data for r in results], "wall": time.perf_counter() - t0,
                 "cpu": time.process_time() - c0, "steps": results[0].steps,
                 "worker": f"{socket.gethostname()}:{os.getpid()}", "resumed": resumed}
@@ -409,6 +412,9 @@ class _LocalBackend:
     def __init__(self, workers: int, arch: str, threads: int, precision: str) -> None:
         self.slots = workers
         self._args = (arch, threads, precision, os.getpid())
+        #: team-kernel threads per worker: the cores shared out (spinning threads must
+        #: not outnumber the cores)
+        self.team = max(1, (os.cpu_count() or 1) // max(1, workers))
         # the workers' Taichi banner and info lines would break the progress display
         os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
         self._new()
@@ -422,12 +428,12 @@ class _LocalBackend:
 
     def submit(self, *args):
         try:
-            return self.ex.submit(run_chunk, *args)
+            return self.ex.submit(run_chunk, *args, self.team)
         except BrokenProcessPool:
             log.warning("a worker process died; starting new workers")
             self.ex.shutdown(wait=False, cancel_futures=True)
             self._new()
-            return self.ex.submit(run_chunk, *args)
+            return self.ex.submit(run_chunk, *args, self.team)
 
     def wait(self, futures, timeout: float):
         done, _ = cf.wait(futures, timeout=timeout, return_when=cf.FIRST_COMPLETED)

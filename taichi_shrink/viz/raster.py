@@ -34,7 +34,8 @@ to another. Two ways of running the drawing in parallel give the same pixels:
 
 ``"bands"`` (default)
     the image is cut into bands of :data:`BAND_ROWS` rows; ``_bin`` lists the primitives
-    touching each band (a counting sort) and ``_render_bands`` runs one band per thread:
+    touching each band (a counting sort) and ``_render_bands`` runs one band per thread
+    at a time:
     it draws its primitives' rows of that band with plain loads and stores (no two threads
     touch the same pixel, so no atomics, which cost ~10 ns each on this CPU) and resolves
     the band while it is in the cache.
@@ -70,6 +71,13 @@ BAND_ROWS = 32
 #: apart, or meet at a shared edge, leave no pin holes; only gaps wider than about twice
 #: this show as background
 GROW = 0.3
+#: Taichi's CPU backend hands a parallel range-for to its threads in blocks of at least
+#: 512 consecutive iterations (its adaptive block size; ``ti.loop_config(block_dim=...)``
+#: does not lower it on the CPU), so a loop over 32 bands would run on one thread. The
+#: band loops therefore run over ``n_bands * _SPREAD`` iterations and draw band
+#: ``t // _SPREAD`` at ``t % _SPREAD == 0``: one band per block, the other iterations idle
+#: (~1 ns each). Which thread draws which band never changes a pixel.
+_SPREAD = 512
 
 
 def pack_rgb(rgb: np.ndarray) -> np.ndarray:
@@ -707,20 +715,22 @@ class Rasterizer:
 
     @ti.kernel
     def _raster_bands(self, n_poly: ti.i32):
-        ti.loop_config(block_dim=1)                # one band per thread at a time
-        for b in range(self.n_bands):
-            self._draw_band(b, n_poly)
+        # one band per block of _SPREAD iterations (see _SPREAD): only the first works
+        for t in range(self.n_bands * ti.static(_SPREAD)):
+            if t % ti.static(_SPREAD) == 0:
+                self._draw_band(t // ti.static(_SPREAD), n_poly)
 
     @ti.kernel
     def _render_bands(self, n_poly: ti.i32, out: ti.types.ndarray(dtype=ti.u8, ndim=1),
                       background: ti.i32):
-        # drawing and resolving a band in one go, while its rows are in the cache
-        ti.loop_config(block_dim=1)
-        for b in range(self.n_bands):
-            y_from, y_to = self._draw_band(b, n_poly)
-            for y in range(y_from, y_to + 1):
-                for x in range(self.width):
-                    self._write(out, y, x, self._pixel(y, x, background))
+        # drawing and resolving a band in one go, while its rows are in the cache; one
+        # band per block of _SPREAD iterations (see _SPREAD): only the first works
+        for t in range(self.n_bands * ti.static(_SPREAD)):
+            if t % ti.static(_SPREAD) == 0:
+                y_from, y_to = self._draw_band(t // ti.static(_SPREAD), n_poly)
+                for y in range(y_from, y_to + 1):
+                    for x in range(self.width):
+                        self._write(out, y, x, self._pixel(y, x, background))
 
     @ti.kernel
     def _fill_polygons_atomic(self, n: ti.i32):
