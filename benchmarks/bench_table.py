@@ -47,7 +47,7 @@ def main() -> None:
                     r = bench(L, batch, threads, precision, min(steps, 20000),
                               baseline=(L == 80 and batch == 1 and precision == "f64"))
                     rows.append(r)
-                    if L == 80 and batch == 1 and precision == "f64":   # the parallel kernels too
+                    if L == 80 and batch == 1 and precision == "f64":   # Engine.step's kernels too
                         rows.append(bench(L, batch, threads, precision, min(steps, 20000), mode="parallel"))
                     print(json.dumps({k: r[k] for k in ("L", "batch", "threads", "precision", "mode",
                                                         "steps_per_s", "beam_steps_per_s")}), flush=True)

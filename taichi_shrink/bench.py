@@ -34,7 +34,8 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", choices=("f64", "f32"), default="f64")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--mode", choices=("auto", "serial", "parallel"), default="auto",
-                   help="kernel mode (auto: by size)")
+                   help="serial: the team kernel (a chunk of steps per launch, shared by the threads); "
+                        "parallel: one launch per kernel per step (Engine.step); auto: team on the CPU")
     p.add_argument("--strain-ratio", type=float, default=0.8,
                    help="imposed strain in units of eps_th (0.8: breaking active; 0.3: elastic, no breaks)")
     p.add_argument("--baseline", action="store_true", help="also time the numpy reference step")
@@ -82,7 +83,8 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
     broken = int(eng.broken_counts().sum())
     nb = sim.model.n_beams
     out = {"L": L, "batch": batch, "strain": eps, "threads": threads or os.cpu_count(), "precision": precision,
-           "arch": arch, "mode": "serial" if eng.serial else "parallel", "polygons": sim.model.n_polygons,
+           "arch": arch, "mode": "team" if eng.serial else "step", "team": eng.team if eng.serial else 0,
+           "polygons": sim.model.n_polygons,
            "beams": nb, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
            "beam_steps_per_s": steps * nb / wall, "broken_beams": broken,
            "bytes_per_polygon": _field_bytes(eng) / sim.model.n_polygons,

@@ -33,10 +33,8 @@ from .model import Model
 from .physics import (MAX_VERTS, beam_kinematics, boundary_crossings, breaking_criterion,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
-__all__ = ["Engine", "GEAR_CORRECTOR", "SERIAL_BELOW"]
+__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX"]
 
-#: systems with fewer polygons + beams than this run in the team kernel (Engine.advance)
-SERIAL_BELOW = 60_000
 #: most threads of the team kernel
 TEAM_MAX = 8
 #: Taichi's CPU backend hands a parallel range-for out in blocks of at least 512
@@ -60,7 +58,8 @@ class Engine:
     integrator : "gear5" or "verlet".
     tension_only, contacts : the switches of MODEL §3–4 (fixed when kernels compile).
     serial : run chunks of steps in the team kernel (True) or each step as the named
-        kernels of :meth:`step` (False); default by size (:data:`SERIAL_BELOW`).
+        kernels of :meth:`step` (False); default: the team kernel on the CPU, the named
+        kernels on CUDA.
     team : threads of the team kernel; default the runtime's CPU threads, at most the
         cores (1 on CUDA). Results do not depend on it.
     """
@@ -131,10 +130,12 @@ class Engine:
         self.team_bounds = ti.field(ti.i32, (2, TEAM_MAX + 1))
         self.n_beams = B
         self.n_polygons = N
-        # Taichi's CPU thread pool costs ~0.1 ms per parallel loop here (and ~1 ms to wake
-        # a sleeping thread): below this much work per step, run the steps in the team
-        # kernel (one launch per chunk of steps, see _advance_team)
-        self.serial = (N + B) < SERIAL_BELOW if serial is None else bool(serial)
+        # on the CPU a parallel loop costs ~0.1 ms to launch here, and a sleeping thread
+        # ~1 ms to wake: the team kernel pays that once per chunk of steps, at every size
+        # (L = 20 to 320, benchmarks/bench_table.md)
+        from ..runtime import current
+        on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
+        self.serial = on_cpu if serial is None else bool(serial)
         self.set_team(self._team_size(team))
         self._upload()
         self.reset()
