@@ -99,7 +99,7 @@ def _run_one(params: Params, out: Path, args, *, progress: bool = True):
                         frame_every=args.frame_every, mode=args.mode, snapshot_at=snaps,
                         snapshot_dir=args.snapshot_dir or str(out.parent), width=args.width,
                         until=params.until)
-        live.validate()
+        live.prepare()          # checks, and compiles the renderer outside the timed run
         observers.append(live)
     from .runfile import write_run
     t0 = time.perf_counter()

@@ -433,22 +433,33 @@ class Engine:
             self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
-    def overlap_force(self, b):
-        """F = Y A_ov / L_ij, normal to the contact line, applied at its middle."""
-        i, j = self.beam_i[b], self.beam_j[b]
-        P, n_p, c_i = self.polygon_vertices(i)
-        Q, n_q, c_j = self.polygon_vertices(j)
-        # separating-axis test along the chord before the exact overlap
-        axis = (c_j - c_i).normalized()
+    def separated_along(self, axis, P, n_p, Q, n_q):
+        """True when the projections of polygons P and Q on ``axis`` do not overlap, P's
+        towards the axis' negative side (max_P <= min_Q)."""
         max_p = -1e30
         min_q = 1e30
         for k in range(n_p):
             max_p = ti.max(max_p, P[k, 0] * axis[0] + P[k, 1] * axis[1])
         for k in range(n_q):
             min_q = ti.min(min_q, Q[k, 0] * axis[0] + Q[k, 1] * axis[1])
+        return max_p <= min_q
+
+    @ti.func
+    def overlap_force(self, b):
+        """F = Y A_ov / L_ij, normal to the contact line, applied at its middle."""
+        i, j = self.beam_i[b], self.beam_j[b]
+        P, n_p, c_i = self.polygon_vertices(i)
+        Q, n_q, c_j = self.polygon_vertices(j)
+        # separating-axis tests before the exact overlap: along the chord, then along the
+        # normal of the polygons' shared edge at rest (convex polygons apart along any
+        # axis do not overlap)
+        axis = (c_j - c_i).normalized()
+        apart = self.separated_along(axis, P, n_p, Q, n_q)
+        if not apart:
+            apart = self.separated_along(self.beam_gap_axis[b], P, n_p, Q, n_q)
         f_i = ti.Vector([0.0, 0.0, 0.0])
         f_j = ti.Vector([0.0, 0.0, 0.0])
-        if max_p > min_q:
+        if not apart:
             area, centroid = overlap_polygon(P, n_p, Q, n_q)
             if area > 0.0:
                 count, p1, p2 = boundary_crossings(P, n_p, Q, n_q)

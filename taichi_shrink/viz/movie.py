@@ -1,8 +1,9 @@
 """Frames to files: MP4 movies streamed through ffmpeg, PNG stills, and the live output
 that the run loop drives while the simulation runs.
 
-- :class:`MovieWriter` pipes RGB frames to ffmpeg (imageio-ffmpeg's bundled binary) as
-  H.264 (libx264), yuv420p, ``+faststart``: an MP4 a browser plays. Frames are not kept in
+- :class:`MovieWriter` pipes RGB frames to ffmpeg (imageio-ffmpeg's bundled binary, at a
+  lower priority than the simulation) as H.264 (libx264), yuv420p, ``+faststart``: an MP4
+  a browser plays. Frames are not kept in
   memory. The movie is written under a temporary name beside the target and renamed when
   closed, so a file under the final name is always whole.
 - :func:`write_png` writes a still atomically (temporary file + rename).
@@ -16,6 +17,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import subprocess
 import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -70,20 +72,30 @@ class MovieWriter:
     path : the movie file (``.mp4``); checked and its folder created at construction
     fps : frames per second of the movie (> 0)
     crf : x264 constant rate factor (quality, 0-51, lower is better)
+    preset : x264 speed preset (``ultrafast`` ... ``veryslow``)
+    nice : how much lower than this process ffmpeg runs (0-19). While a simulation keeps
+        every core busy, an encoder at the same priority takes cores away from it in the
+        middle of its time steps, where its threads wait for each other; at a lower
+        priority it encodes while the simulation pauses for the next frame instead.
 
-    ffmpeg starts with the first frame (its size fixes the movie's; width and height must
-    be even for yuv420p). Use as a context manager or call :meth:`close`.
+    ffmpeg (imageio-ffmpeg's bundled binary, one encoding thread) starts with the first
+    frame, whose size fixes the movie's (width and height must be even for yuv420p). Use
+    as a context manager or call :meth:`close`.
     """
 
-    def __init__(self, path: str | Path, fps: float = 30, *, crf: int = 20) -> None:
+    def __init__(self, path: str | Path, fps: float = 30, *, crf: int = 20, preset: str = "ultrafast",
+                 nice: int = 10) -> None:
         if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
             raise ParameterError(f"parameter 'fps' = {fps!r} is out of range; allowed: 0 < fps")
         self.path = _check_movie_path(path)
         self.fps = float(fps)
         self.crf = int(crf)
+        self.preset = str(preset)
+        self.nice = int(nice)
         self.n_frames = 0
         self.size: tuple[int, int] | None = None     # (H, W)
-        self._gen = None
+        self._proc: subprocess.Popen | None = None
+        self._errors = None
         self._tmp: Path | None = None
         self._closed = False
 
@@ -96,11 +108,18 @@ class MovieWriter:
                                    dir=self.path.parent)
         os.close(fd)
         self._tmp = Path(tmp)
-        self._gen = imageio_ffmpeg.write_frames(
-            str(self._tmp), (width, height), fps=self.fps, codec="libx264", pix_fmt_in="rgb24",
-            pix_fmt_out="yuv420p", quality=None, macro_block_size=1, ffmpeg_log_level="error",
-            output_params=["-crf", str(self.crf), "-preset", "veryfast", "-movflags", "+faststart"])
-        self._gen.send(None)
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin",
+               "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{width}x{height}", "-r", f"{self.fps:g}",
+               "-i", "pipe:0", "-an", "-c:v", "libx264", "-preset", self.preset, "-crf", str(self.crf),
+               "-threads", "1", "-pix_fmt", "yuv420p", "-movflags", "+faststart", "-f", "mp4", str(self._tmp)]
+        nice = self.nice
+
+        def lower_priority() -> None:       # runs in the child before ffmpeg starts
+            if nice > 0:
+                os.nice(nice)
+        self._errors = tempfile.TemporaryFile()
+        self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                      stderr=self._errors, preexec_fn=lower_priority)
         self.size = (height, width)
 
     def append(self, frame: np.ndarray) -> None:
@@ -108,25 +127,45 @@ class MovieWriter:
         if self._closed:
             raise ParameterError(f"movie {str(self.path)!r} is already closed")
         f = _check_frame(frame, self.size)
-        if self._gen is None:
+        if self._proc is None:
             self._start(*f.shape[:2])
-        self._gen.send(f)
+        try:
+            self._proc.stdin.write(memoryview(f).cast("B"))
+        except BrokenPipeError:
+            raise OutputPathError(f"movie file {str(self.path)!r}: ffmpeg stopped: {self._stderr()}") from None
         self.n_frames += 1
+
+    def _stderr(self) -> str:
+        if self._errors is None:
+            return ""
+        self._errors.seek(0)
+        return self._errors.read().decode(errors="replace").strip()[-500:]
 
     def close(self) -> Path | None:
         """Finish the movie and move it to its name; returns the path (None: no frames)."""
         if self._closed:
             return self.path if self.n_frames else None
         self._closed = True
-        if self._gen is None:
+        if self._proc is None:
             log.warning("movie %s: no frames, nothing written", self.path)
             return None
         try:
-            self._gen.close()
+            try:
+                self._proc.stdin.close()
+            except BrokenPipeError:
+                pass
+            code = self._proc.wait()
+            if code != 0:
+                raise OutputPathError(f"movie file {str(self.path)!r}: ffmpeg failed (exit {code}): "
+                                      f"{self._stderr()}")
             _publish(self._tmp, self.path)
         except BaseException:
+            if self._proc.poll() is None:
+                self._proc.kill()
             self._discard()
             raise
+        finally:
+            self._errors.close()
         log.info("wrote movie %s (%d frames, %g fps)", self.path, self.n_frames, self.fps)
         return self.path
 
