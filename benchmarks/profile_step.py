@@ -13,6 +13,8 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
   per-step cost of each is the time per launch.
 - *team kernel*: ``Engine.advance`` over ``--steps`` steps in one launch, with 1 and
   with 2 threads: the step as it runs (breaking checks merged into the beam pass).
+- *contacts off*: the team kernel on the same layer built with ``contacts=False``
+  (the difference to the rows above is the contacts' share; the cracks differ slightly).
 - *run overhead*: ``Simulation.run`` of the same layer to ``--until`` against the time
   spent inside ``Engine.advance``: history records, checks, progress, Python.
 """
@@ -86,7 +88,14 @@ def main(argv: list[str] | None = None) -> int:
     kernels = [("predict", e.predict), ("beam_forces", lambda: e.beam_forces(eps)),
                ("contact_forces", e.contact_forces), ("gather_forces", e.gather_forces),
                ("integrate", e.integrate), ("break_beams", lambda: e.break_beams(eps, n))]
-    per = {name: max(0.0, _time(fn, args.steps) - launch) for name, fn in kernels}
+    # each kernel is launched many times on the same state: the ones that only read the
+    # positions first, then those that move them (a repeated predict would extrapolate
+    # the layer many steps ahead and open or close contacts that the step never sees)
+    timing_order = ("beam_forces", "contact_forces", "gather_forces", "break_beams", "predict",
+                    "integrate")
+    fns = dict(kernels)
+    measured = {name: max(0.0, _time(fns[name], args.steps) - launch) for name in timing_order}
+    per = {name: measured[name] for name, _ in kernels}
     total = sum(per.values())
     out("| part of the step (one thread) | µs per step | share |")
     out("|---|---:|---:|")
@@ -112,6 +121,19 @@ def main(argv: list[str] | None = None) -> int:
         team_times[team] = t
         out(f"| team kernel, {team} thread{'s' if team > 1 else ''} ({args.steps} steps per launch) | "
             f"{t * 1e6:.1f} | {nb / t / 1e6:.1f} |")
+    # the contacts' share of the team step: the same layer without contact forces
+    p_free = Params(L=args.L, seed=0, contacts=False)
+    for team in (1, 2):
+        s3 = Simulation([p_free], serial=True, team=team)
+        s3.engine.advance(0, args.warmup, 0.0, eps)
+        k = [args.warmup]
+
+        def chunk(s3=s3, k=k):
+            s3.engine.advance(k[0], args.steps, 0.0, eps)
+            k[0] += args.steps
+        t = _time(chunk, 3) / args.steps
+        out(f"| team kernel, {team} thread{'s' if team > 1 else ''}, contacts off | {t * 1e6:.1f} | "
+            f"{nb / t / 1e6:.1f} |")
     out()
 
     # Python-side overhead of a run: everything outside Engine.advance
