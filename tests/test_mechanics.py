@@ -671,3 +671,36 @@ def test_contact_of_two_squares(grid3):
     for q5 in ([0.01, 0.05, 0.0], [0.0, 0.0, 0.0], [0.002, -0.3, 0.001]):
         f, _ = _contact(e, lat, b, q5)
         assert np.all(f == 0.0), (q5, f)
+
+
+def test_every_contact_of_a_shuffled_layer_equals_the_reference(layer10):
+    """Every beam of the L = 10 layer broken and the free polygons shifted (|u| ~ 0.04)
+    and turned (|phi| ~ 0.03) at random, so that neighbours overlap in every geometry the
+    lattice has: for each pair whose boundaries cross twice, the contact end forces equal
+    the numpy reference (vertices of each polygon inside the other plus boundary
+    crossings, not Sutherland-Hodgman) to 1e-10; pairs the reference finds apart get no
+    force beyond rounding slivers."""
+    lat, layer, e = layer10["lat"], layer10["layer"], layer10["engine"]
+    rng = np.random.default_rng(7)
+    n = lat.n_polygons
+    q = np.zeros((n, 3))
+    free = ~lat.polygon_boundary
+    q[free, :2] = rng.normal(0.0, 0.04, (free.sum(), 2))
+    q[free, 2] = rng.normal(0.0, 0.03, free.sum())
+    e.reset()
+    e.set_q(q)
+    e.set_intact(np.zeros(lat.n_beams, np.int32))
+    e.compute_forces(0.0)
+    fb = e.beam_end_forces()
+    e.reset()
+    checked = apart = 0
+    scale = max(np.abs(fb).max(), 1e-300)
+    for b in range(lat.n_beams):
+        fr, info = ref.contact_force_pair(layer, q, b, info=True)
+        if info["area"] > 1e-8 and len(info["crossings"]) == 2:
+            checked += 1
+            assert rel_err(fb[b], fr) <= 1e-10, (b, fb[b], fr)
+        elif info["area"] == 0.0:
+            apart += 1
+            assert np.abs(fb[b]).max() <= 1e-9 * scale, (b, fb[b])
+    assert checked >= 40 and apart >= 40, (checked, apart)

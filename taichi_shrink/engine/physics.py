@@ -113,36 +113,46 @@ def overlap_polygon(P, n_p, Q, n_q):
         buf[k, 0] = P[k, 0]
         buf[k, 1] = P[k, 1]
     m = n_p
+    out = ti.Matrix.zero(float, MAX_CLIP, 2)
     for e in range(n_q):
         if m > 0:
             a = ti.Vector([Q[e, 0], Q[e, 1]])
-            e1 = (e + 1) % n_q
+            e1 = e + 1
+            if e1 == n_q:
+                e1 = 0
             b = ti.Vector([Q[e1, 0], Q[e1, 1]])
-            out = ti.Matrix.zero(float, MAX_CLIP, 2)
-            mo = 0
+            ab = b - a
+            # an edge with every vertex on its inner side leaves the polygon as it is
+            inside = True
             for i in range(m):
-                ip = (i + m - 1) % m
-                cur = ti.Vector([buf[i, 0], buf[i, 1]])
-                prev = ti.Vector([buf[ip, 0], buf[ip, 1]])
-                cin = cross2(b - a, cur - a) >= 0.0
-                pin = cross2(b - a, prev - a) >= 0.0
-                if cin:
-                    if not pin and mo < MAX_CLIP:
+                if cross2(ab, ti.Vector([buf[i, 0], buf[i, 1]]) - a) < 0.0:
+                    inside = False
+            if not inside:
+                mo = 0
+                prev = ti.Vector([buf[m - 1, 0], buf[m - 1, 1]])
+                pin = cross2(ab, prev - a) >= 0.0
+                for i in range(m):
+                    cur = ti.Vector([buf[i, 0], buf[i, 1]])
+                    cin = cross2(ab, cur - a) >= 0.0
+                    if cin:
+                        if not pin and mo < MAX_CLIP:
+                            x = _segment_cut(prev, cur, a, b)
+                            out[mo, 0] = x[0]
+                            out[mo, 1] = x[1]
+                            mo += 1
+                        if mo < MAX_CLIP:
+                            out[mo, 0] = cur[0]
+                            out[mo, 1] = cur[1]
+                            mo += 1
+                    elif pin and mo < MAX_CLIP:
                         x = _segment_cut(prev, cur, a, b)
                         out[mo, 0] = x[0]
                         out[mo, 1] = x[1]
                         mo += 1
-                    if mo < MAX_CLIP:
-                        out[mo, 0] = cur[0]
-                        out[mo, 1] = cur[1]
-                        mo += 1
-                elif pin and mo < MAX_CLIP:
-                    x = _segment_cut(prev, cur, a, b)
-                    out[mo, 0] = x[0]
-                    out[mo, 1] = x[1]
-                    mo += 1
-            buf = out
-            m = mo
+                    prev = cur
+                    pin = cin
+                buf = out
+                m = mo
     area = 0.0
     cx = 0.0
     cy = 0.0
@@ -170,33 +180,46 @@ def boundary_crossings(P, n_p, Q, n_q):
     """The points where the boundaries of P and Q cross (the ends of the contact line).
 
     Returns (count, p1, p2); with more than two crossings p2 is the one farthest from p1.
+    Two edges a-b (of P) and c-d (of Q) cannot cross when c and d lie strictly on the
+    same side of the line through a, b, or a and b strictly on the same side of the line
+    through c, d: such pairs are skipped before the divisions.
     """
     p1 = ti.Vector([0.0, 0.0])
     p2 = ti.Vector([0.0, 0.0])
     count = 0
     best = -1.0
     for i in range(n_p):
-        i1 = (i + 1) % n_p
+        i1 = i + 1
+        if i1 == n_p:
+            i1 = 0
         a = ti.Vector([P[i, 0], P[i, 1]])
         b = ti.Vector([P[i1, 0], P[i1, 1]])
+        r = b - a
+        side_c = cross2(r, ti.Vector([Q[0, 0], Q[0, 1]]) - a)
         for j in range(n_q):
-            j1 = (j + 1) % n_q
+            j1 = j + 1
+            if j1 == n_q:
+                j1 = 0
             c = ti.Vector([Q[j, 0], Q[j, 1]])
             d = ti.Vector([Q[j1, 0], Q[j1, 1]])
-            r = b - a
-            s = d - c
-            den = cross2(r, s)
-            if den != 0.0:
-                t = cross2(c - a, s) / den
-                u = cross2(c - a, r) / den
-                if 0.0 <= t and t < 1.0 and 0.0 <= u and u < 1.0:
-                    x = a + t * r
-                    if count == 0:
-                        p1 = x
-                    else:
-                        dist = (x - p1).norm_sqr()
-                        if dist > best:
-                            best = dist
-                            p2 = x
-                    count += 1
+            side_d = cross2(r, d - a)
+            if not ((side_c > 0.0 and side_d > 0.0) or (side_c < 0.0 and side_d < 0.0)):
+                s = d - c
+                side_a = cross2(s, a - c)
+                side_b = cross2(s, b - c)
+                den = cross2(r, s)
+                if den != 0.0 and not ((side_a > 0.0 and side_b > 0.0) or (side_a < 0.0 and side_b < 0.0)):
+                    t = cross2(c - a, s) / den
+                    u = cross2(c - a, r) / den
+                    if 0.0 <= t and t < 1.0 and 0.0 <= u and u < 1.0:
+                        x = a + t * r
+                        if count == 0:
+                            p1 = x
+                        else:
+                            dist = (x - p1).norm_sqr()
+                            if dist > best:
+                                best = dist
+                                p2 = x
+                        count += 1
+            side_c = side_d
     return count, p1, p2
