@@ -15,6 +15,8 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
   with 2 threads: the step as it runs (breaking checks merged into the beam pass).
 - *contacts off*: the team kernel on the same layer built with ``contacts=False``
   (the difference to the rows above is the contacts' share; the cracks differ slightly).
+- ``--late STRAIN``: the layer is instead loaded by a real run to that strain, as late in
+  a run as wanted (``--delta`` sets its disorder), and the steps timed continue that run.
 - *run overhead*: ``Simulation.run`` of the same layer to ``--until`` against the time
   spent inside ``Engine.advance``: history records, checks, progress, Python.
 """
@@ -45,6 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--warmup", type=int, default=500)
     ap.add_argument("--until", type=float, default=0.01, help="strain of the run-overhead run")
+    ap.add_argument("--late", type=float, metavar="STRAIN",
+                    help="load the layer by a real run (rate protocol) to this strain instead of "
+                         "the sudden load: the contact-heavy late stage of a run")
+    ap.add_argument("--delta", type=float, default=0.0, help="strength disorder of the layer")
     ap.add_argument("--out", help="also write the table (markdown) here")
     args = ap.parse_args(argv)
 
@@ -55,12 +61,41 @@ def main(argv: list[str] | None = None) -> int:
     from taichi_shrink.simulation import Simulation
 
     taichi_shrink.init(threads=2)
-    p = Params(L=args.L, seed=0)
+    p = Params(L=args.L, seed=0, delta=args.delta)
     eps = 0.8 * p.eps_th
+    per_step = p.strain_rate * p.dt
 
-    def loaded(serial: bool, team: int | None = None):
-        sim = Simulation([p], serial=serial, team=team)
-        sim.engine.advance(0, args.warmup, 0.0, eps)
+    # the evolving state of the late layer, copied into every simulation made below
+    state_fields = ("q_corrected", "beam_intact", "beam_broken_at", "beam_broken_step", "sample_broken")
+    late_state = None
+    if args.late is not None:
+        run = Simulation([Params(L=args.L, seed=0, delta=args.delta, until=args.late)])
+        run.run()
+        late_state = {"n": run.n, "q": [f.to_numpy() for f in run.engine.q]}
+        late_state.update({name: getattr(run.engine, name).to_numpy() for name in state_fields})
+        eps = run.strain
+        del run
+
+    def load(sim):
+        """Bring a fresh simulation to the profiled state; returns its step count."""
+        if late_state is None:
+            sim.engine.advance(0, args.warmup, 0.0, eps)
+            return args.warmup
+        for f, a in zip(sim.engine.q, late_state["q"]):
+            f.from_numpy(a)
+        for name in state_fields:
+            getattr(sim.engine, name).from_numpy(late_state[name])
+        return late_state["n"]
+
+    def advance(sim, n0: int, count: int) -> None:
+        if late_state is None:
+            sim.engine.advance(n0, count, 0.0, eps)       # held at the sudden strain
+        else:
+            sim.engine.advance(n0, count, per_step, 0.0)  # the run's loading goes on
+
+    def loaded(serial: bool, team: int | None = None, params=None):
+        sim = Simulation([params or p], serial=serial, team=team)
+        sim.n_loaded = load(sim)
         return sim
 
     lines = []
@@ -73,8 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     e = sim.engine
     nb, npoly = sim.model.n_beams, sim.model.n_polygons
     broken = int(e.broken_counts().sum())
-    out(f"L = {args.L}: {npoly} polygons, {nb} beams, {broken} broken after the warm-up "
-        f"(strain {eps:.4g}); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    how = (f"after a real run to strain {eps:.4g}" if late_state is not None else
+           f"after the warm-up (sudden strain {eps:.4g})")
+    out(f"L = {args.L}, delta = {args.delta:g}: {npoly} polygons, {nb} beams, {broken} broken {how}; "
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     out()
 
     @ti.kernel
@@ -84,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
             pass
 
     launch = _time(empty, args.steps)
-    n = args.warmup
+    n = sim.n_loaded
     kernels = [("predict", e.predict), ("beam_forces", lambda: e.beam_forces(eps)),
                ("contact_forces", e.contact_forces), ("gather_forces", e.gather_forces),
                ("integrate", e.integrate), ("break_beams", lambda: e.break_beams(eps, n))]
@@ -112,24 +149,23 @@ def main(argv: list[str] | None = None) -> int:
     team_times = {}
     for team in (1, 2):
         s2 = loaded(serial=True, team=team)
-        k = [args.warmup]
+        k = [s2.n_loaded]
 
         def chunk(s2=s2, k=k):
-            s2.engine.advance(k[0], args.steps, 0.0, eps)
+            advance(s2, k[0], args.steps)
             k[0] += args.steps
         t = _time(chunk, 3) / args.steps
         team_times[team] = t
         out(f"| team kernel, {team} thread{'s' if team > 1 else ''} ({args.steps} steps per launch) | "
             f"{t * 1e6:.1f} | {nb / t / 1e6:.1f} |")
     # the contacts' share of the team step: the same layer without contact forces
-    p_free = Params(L=args.L, seed=0, contacts=False)
+    p_free = Params(L=args.L, seed=0, delta=args.delta, contacts=False)
     for team in (1, 2):
-        s3 = Simulation([p_free], serial=True, team=team)
-        s3.engine.advance(0, args.warmup, 0.0, eps)
-        k = [args.warmup]
+        s3 = loaded(serial=True, team=team, params=p_free)
+        k = [s3.n_loaded]
 
         def chunk(s3=s3, k=k):
-            s3.engine.advance(k[0], args.steps, 0.0, eps)
+            advance(s3, k[0], args.steps)
             k[0] += args.steps
         t = _time(chunk, 3) / args.steps
         out(f"| team kernel, {team} thread{'s' if team > 1 else ''}, contacts off | {t * 1e6:.1f} | "
