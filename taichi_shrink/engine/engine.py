@@ -30,7 +30,7 @@ import taichi as ti
 
 from ..runtime import real_dtype
 from .model import Model
-from .physics import (MAX_VERTS, beam_kinematics, boundary_crossings, breaking_criterion,
+from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
 __all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX"]
@@ -460,9 +460,8 @@ class Engine:
         f_i = ti.Vector([0.0, 0.0, 0.0])
         f_j = ti.Vector([0.0, 0.0, 0.0])
         if not apart:
-            area, centroid = overlap_polygon(P, n_p, Q, n_q)
+            area, centroid, count, p1, p2 = overlap_polygon(P, n_p, Q, n_q)
             if area > 0.0:
-                count, p1, p2 = boundary_crossings(P, n_p, Q, n_q)
                 normal = axis
                 point = centroid
                 if count >= 2 and (p2 - p1).norm() > 0.0:

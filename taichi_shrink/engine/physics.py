@@ -103,17 +103,28 @@ def _segment_cut(p, q, a, b):
 
 @ti.func
 def overlap_polygon(P, n_p, Q, n_q):
-    """Intersection of two convex counter-clockwise polygons (Sutherland–Hodgman).
+    """Intersection of two convex counter-clockwise polygons (Sutherland–Hodgman), and
+    the points where their boundaries cross (the ends of the contact line).
 
     P, Q: MAX_VERTS x 2 vertex matrices with n_p, n_q vertices used.
-    Returns (area [cm^2], centroid [cm]) of the intersection (area 0 if disjoint).
+    Returns (area [cm^2], centroid [cm], count, p1, p2): the intersection's area (0 if
+    disjoint) and centroid, and its ``count`` vertices where the boundary of P meets the
+    boundary of Q, the first one p1 and p2 the one farthest from it.
+
+    Every vertex of the clipped polygon carries where the edge arriving at it lies: on
+    P's boundary (-1) or on the line of Q's edge e (e). A vertex whose arriving and
+    leaving edges lie one on P and one on Q is a crossing of the two boundaries. A
+    clipping edge with every vertex on its inner side leaves the polygon as it is and is
+    skipped.
     """
     buf = ti.Matrix.zero(float, MAX_CLIP, 2)
+    lab = ti.Vector([-1] * MAX_CLIP)
     for k in range(n_p):
         buf[k, 0] = P[k, 0]
         buf[k, 1] = P[k, 1]
     m = n_p
     out = ti.Matrix.zero(float, MAX_CLIP, 2)
+    out_lab = ti.Vector([-1] * MAX_CLIP)
     for e in range(n_q):
         if m > 0:
             a = ti.Vector([Q[e, 0], Q[e, 1]])
@@ -122,7 +133,6 @@ def overlap_polygon(P, n_p, Q, n_q):
                 e1 = 0
             b = ti.Vector([Q[e1, 0], Q[e1, 1]])
             ab = b - a
-            # an edge with every vertex on its inner side leaves the polygon as it is
             inside = True
             for i in range(m):
                 if cross2(ab, ti.Vector([buf[i, 0], buf[i, 1]]) - a) < 0.0:
@@ -135,91 +145,61 @@ def overlap_polygon(P, n_p, Q, n_q):
                     cur = ti.Vector([buf[i, 0], buf[i, 1]])
                     cin = cross2(ab, cur - a) >= 0.0
                     if cin:
-                        if not pin and mo < MAX_CLIP:
+                        if not pin and mo < MAX_CLIP:      # entering: along the clip line
                             x = _segment_cut(prev, cur, a, b)
                             out[mo, 0] = x[0]
                             out[mo, 1] = x[1]
+                            out_lab[mo] = e
                             mo += 1
                         if mo < MAX_CLIP:
                             out[mo, 0] = cur[0]
                             out[mo, 1] = cur[1]
+                            out_lab[mo] = lab[i]
                             mo += 1
-                    elif pin and mo < MAX_CLIP:
+                    elif pin and mo < MAX_CLIP:            # leaving: along prev -> cur
                         x = _segment_cut(prev, cur, a, b)
                         out[mo, 0] = x[0]
                         out[mo, 1] = x[1]
+                        out_lab[mo] = lab[i]
                         mo += 1
                     prev = cur
                     pin = cin
                 buf = out
+                lab = out_lab
                 m = mo
     area = 0.0
     cx = 0.0
     cy = 0.0
+    count = 0
+    p1 = ti.Vector([0.0, 0.0])
+    p2 = ti.Vector([0.0, 0.0])
     if m >= 3:
         ox, oy = buf[0, 0], buf[0, 1]
+        best = -1.0
         for k in range(m):
-            k1 = (k + 1) % m
+            k1 = k + 1
+            if k1 == m:
+                k1 = 0
             x0, y0 = buf[k, 0] - ox, buf[k, 1] - oy
             x1, y1 = buf[k1, 0] - ox, buf[k1, 1] - oy
             c = x0 * y1 - x1 * y0
             area += c
             cx += (x0 + x1) * c
             cy += (y0 + y1) * c
+            if (lab[k] < 0) != (lab[k1] < 0):              # P's boundary meets Q's at k
+                x = ti.Vector([buf[k, 0], buf[k, 1]])
+                if count == 0:
+                    p1 = x
+                else:
+                    dist = (x - p1).norm_sqr()
+                    if dist > best:
+                        best = dist
+                        p2 = x
+                count += 1
         area *= 0.5
         if area > 0.0:
             cx = cx / (6.0 * area) + ox
             cy = cy / (6.0 * area) + oy
         else:
             area = 0.0
-    return area, ti.Vector([cx, cy])
-
-
-@ti.func
-def boundary_crossings(P, n_p, Q, n_q):
-    """The points where the boundaries of P and Q cross (the ends of the contact line).
-
-    Returns (count, p1, p2); with more than two crossings p2 is the one farthest from p1.
-    Two edges a-b (of P) and c-d (of Q) cannot cross when c and d lie strictly on the
-    same side of the line through a, b, or a and b strictly on the same side of the line
-    through c, d: such pairs are skipped before the divisions.
-    """
-    p1 = ti.Vector([0.0, 0.0])
-    p2 = ti.Vector([0.0, 0.0])
-    count = 0
-    best = -1.0
-    for i in range(n_p):
-        i1 = i + 1
-        if i1 == n_p:
-            i1 = 0
-        a = ti.Vector([P[i, 0], P[i, 1]])
-        b = ti.Vector([P[i1, 0], P[i1, 1]])
-        r = b - a
-        side_c = cross2(r, ti.Vector([Q[0, 0], Q[0, 1]]) - a)
-        for j in range(n_q):
-            j1 = j + 1
-            if j1 == n_q:
-                j1 = 0
-            c = ti.Vector([Q[j, 0], Q[j, 1]])
-            d = ti.Vector([Q[j1, 0], Q[j1, 1]])
-            side_d = cross2(r, d - a)
-            if not ((side_c > 0.0 and side_d > 0.0) or (side_c < 0.0 and side_d < 0.0)):
-                s = d - c
-                side_a = cross2(s, a - c)
-                side_b = cross2(s, b - c)
-                den = cross2(r, s)
-                if den != 0.0 and not ((side_a > 0.0 and side_b > 0.0) or (side_a < 0.0 and side_b < 0.0)):
-                    t = cross2(c - a, s) / den
-                    u = cross2(c - a, r) / den
-                    if 0.0 <= t and t < 1.0 and 0.0 <= u and u < 1.0:
-                        x = a + t * r
-                        if count == 0:
-                            p1 = x
-                        else:
-                            dist = (x - p1).norm_sqr()
-                            if dist > best:
-                                best = dist
-                                p2 = x
-                        count += 1
-            side_c = side_d
-    return count, p1, p2
+    return area, ti.Vector([cx, cy]), count, p1, p2
