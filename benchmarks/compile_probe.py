@@ -1,0 +1,35 @@
+"""Kernel compilation per Simulation: four small Simulations made one after the other in
+one process, with the time to build each and to run its first chunk of steps (which
+compiles, or loads from Taichi's offline cache, the engine's kernels). Run it twice: the
+first run shows the cost with a cold cache, the second with a warm one.
+
+    python benchmarks/compile_probe.py
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+def main() -> int:
+    import taichi as ti
+
+    import taichi_shrink
+    from taichi_shrink.params import Params
+    from taichi_shrink.simulation import Simulation
+
+    taichi_shrink.init("cpu", 0, "f64")
+    for k, p in enumerate([Params(L=8, seed=1), Params(L=8, seed=1), Params(L=8, seed=2), Params(L=10, seed=1)]):
+        t0 = time.perf_counter()
+        sim = Simulation(p)
+        t1 = time.perf_counter()
+        sim.engine.advance(0, 10, 1e-6, 0.0)
+        ti.sync()
+        t2 = time.perf_counter()
+        print(f"Simulation {k} (L = {p.L}, seed {p.seed}): build {t1 - t0:.2f} s, first chunk {t2 - t1:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
