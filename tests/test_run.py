@@ -15,6 +15,15 @@ from taichi_shrink.simulation import simulate, simulate_batch
 SMALL = dict(L=8, until=0.032, record_every=1e-3, strain_rate=1.0)
 
 
+@pytest.fixture(autouse=True)
+def _fresh_taichi(ti_f64):
+    """A fresh Taichi runtime for every test: the kernels of the k-th Simulation of a
+    runtime are the same from test to test, so Taichi's offline cache serves them instead
+    of compiling every Simulation's anew (a cold-cache suite is dominated by compiling)."""
+    ts.init(arch="cpu", threads=2, precision="f64", force=True)
+    yield
+
+
 @pytest.fixture(scope="module")
 def run_file(ti_f64, tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "r.h5"
