@@ -146,41 +146,34 @@ def main(argv: list[str] | None = None) -> int:
     out("|---|---:|---:|")
     out(f"| `Engine.step`: the six kernels, one launch each (serial loops) | "
         f"{(total + 6 * launch) * 1e6:.1f} | {nb / (total + 6 * launch) / 1e6:.1f} |")
-    team_times = {}
-    for team in (1, 2):
-        s2 = loaded(serial=True, team=team)
+    def team_step(team: int, params=None) -> float:
+        """Seconds per step of the team kernel, ``args.steps`` steps per launch."""
+        s2 = loaded(serial=True, team=team, params=params)
         k = [s2.n_loaded]
 
-        def chunk(s2=s2, k=k):
+        def chunk():
             advance(s2, k[0], args.steps)
             k[0] += args.steps
-        t = _time(chunk, 3) / args.steps
-        team_times[team] = t
-        out(f"| team kernel, {team} thread{'s' if team > 1 else ''} ({args.steps} steps per launch) | "
-            f"{t * 1e6:.1f} | {nb / t / 1e6:.1f} |")
+        return _time(chunk, 3) / args.steps
+
     # the contacts' share of the team step: the same layer without contact forces
     p_free = Params(L=args.L, seed=0, delta=args.delta, contacts=False)
-    for team in (1, 2):
-        s3 = loaded(serial=True, team=team, params=p_free)
-        k = [s3.n_loaded]
-
-        def chunk(s3=s3, k=k):
-            advance(s3, k[0], args.steps)
-            k[0] += args.steps
-        t = _time(chunk, 3) / args.steps
-        out(f"| team kernel, {team} thread{'s' if team > 1 else ''}, contacts off | {t * 1e6:.1f} | "
-            f"{nb / t / 1e6:.1f} |")
+    for params, what in ((None, f"({args.steps} steps per launch)"), (p_free, "contacts off")):
+        for team in (1, 2):
+            t = team_step(team, params)
+            label = f"team kernel, {team} thread{'s' if team > 1 else ''}"
+            out(f"| {label}{',' if params is not None else ''} {what} | {t * 1e6:.1f} | {nb / t / 1e6:.1f} |")
     out()
 
     # Python-side overhead of a run: everything outside Engine.advance
     pr = Params(L=args.L, seed=0, until=args.until)
     run_sim = Simulation([pr], serial=True)
     inside = [0.0, 0]
-    advance = run_sim.engine.advance
+    engine_advance = run_sim.engine.advance
 
     def timed_advance(*a, **kw):
         t0 = time.perf_counter()
-        advance(*a, **kw)
+        engine_advance(*a, **kw)
         ti.sync()
         inside[0] += time.perf_counter() - t0
         inside[1] += 1

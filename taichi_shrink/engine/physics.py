@@ -137,6 +137,7 @@ def overlap_polygon(P, n_p, Q, n_q):
             for i in range(m):
                 if cross2(ab, ti.Vector([buf[i, 0], buf[i, 1]]) - a) < 0.0:
                     inside = False
+                    break
             if not inside:
                 mo = 0
                 prev = ti.Vector([buf[m - 1, 0], buf[m - 1, 1]])

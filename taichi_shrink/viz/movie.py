@@ -73,10 +73,10 @@ class MovieWriter:
     fps : frames per second of the movie (> 0)
     crf : x264 constant rate factor (quality, 0-51, lower is better)
     preset : x264 speed preset (``ultrafast`` ... ``veryslow``)
-    nice : how much lower than this process ffmpeg runs (0-19). While a simulation keeps
-        every core busy, an encoder at the same priority takes cores away from it in the
-        middle of its time steps, where its threads wait for each other; at a lower
-        priority it encodes while the simulation pauses for the next frame instead.
+    nice : how much lower than this process ffmpeg runs (0-19). The simulation's threads
+        wait for each other at every pass of a time step, so an encoder that takes a core
+        from one of them stalls all; at a lower priority it takes less (measured:
+        benchmarks/OPTIMISATION.md, entry 15).
 
     ffmpeg (imageio-ffmpeg's bundled binary, one encoding thread) starts with the first
     frame, whose size fixes the movie's (width and height must be even for yuv420p). Use
