@@ -704,3 +704,132 @@ def test_every_contact_of_a_shuffled_layer_equals_the_reference(layer10):
             apart += 1
             assert np.abs(fb[b]).max() <= 1e-9 * scale, (b, fb[b])
     assert checked >= 40 and apart >= 40, (checked, apart)
+
+
+@pytest.mark.parametrize("shift", [0.0, 0.01])
+@pytest.mark.parametrize("turn", [0.003, 0.03, 0.3, 1.0])
+def test_no_overlapping_pair_is_skipped_by_the_contact_bound(layer10, turn, shift):
+    """Engine.may_touch skips the exact overlap for pairs it proves apart. With every beam
+    broken, turns of every size up to |phi| ~ 0.3 rad and no shift (neighbours touch
+    along their edges, and overlap only where a turn swings an edge's end into the
+    neighbour) or small ones (|u| ~ 0.01: cracks barely open or closed), every pair the
+    numpy reference finds overlapping gets the reference's force: a pair wrongly
+    skipped would get none. Three seeds each. Unshifted, the edges of neighbours cross
+    at angles ~ |phi|, which makes the crossings ill-conditioned by ~1/|phi|: there the
+    forces agree to 1e-7 instead of 1e-10."""
+    lat, layer, e = layer10["lat"], layer10["layer"], layer10["engine"]
+    free = ~lat.polygon_boundary
+    tol = 1e-10 if shift > 0 else 1e-7
+    overlapping = 0
+    for seed in range(3):
+        rng = np.random.default_rng(100 + seed)
+        q = np.zeros((lat.n_polygons, 3))
+        q[free, :2] = rng.normal(0.0, shift, (free.sum(), 2))
+        q[free, 2] = rng.normal(0.0, turn, free.sum())
+        e.reset()
+        e.set_q(q)
+        e.set_intact(np.zeros(lat.n_beams, np.int32))
+        e.compute_forces(0.0)
+        fb = e.beam_end_forces()
+        e.reset()
+        for b in range(lat.n_beams):
+            fr, info = ref.contact_force_pair(layer, q, b, info=True)
+            if info["area"] > 1e-12:
+                overlapping += 1
+                assert np.abs(fb[b]).max() > 0.0, (b, info["area"])
+                if info["area"] > 1e-8 and len(info["crossings"]) == 2:
+                    assert rel_err(fb[b], fr) <= tol, (b, fb[b], fr)
+    assert overlapping >= 100, overlapping
+
+
+def test_the_shared_edge_of_each_beam_is_found_among_the_polygon_edges(layer10):
+    """Model.beam_edge_j names the edge of polygon j that is the beam's shared Voronoi
+    edge (the contact clips by it first), and every other vertex of i (of j) lies behind
+    (ahead of) that edge along its normal by the stored margin."""
+    lat = layer10["lat"]
+    m = assemble([SampleSpec(layer10["p"], lat, np.ones(lat.n_beams), np.ones(lat.n_beams))])
+    off = lat.polygon_vert_offset
+    for b in range(lat.n_beams):
+        i, j = lat.beam_i[b], lat.beam_j[b]
+        V = lat.polygon_verts[off[j]:off[j + 1]]
+        k = m.beam_edge_j[b]
+        ends = {tuple(np.round(V[k], 12)), tuple(np.round(V[(k + 1) % len(V)], 12))}
+        assert ends == {tuple(np.round(x, 12)) for x in lat.beam_edge[b]}, b
+        n = m.beam_gap_axis[b]
+        for side, poly, sign in ((0, i, 1.0), (1, j, -1.0)):
+            W = lat.polygon_verts[off[poly]:off[poly + 1]]
+            proj = sign * (W @ n)
+            lead = sign * (lat.beam_edge[b] @ n)
+            others = [x for w, x in zip(W, proj) if np.min(np.hypot(*(lat.beam_edge[b] - w).T)) > 1e-9]
+            assert m.beam_gap_margin[b, side] == pytest.approx(lead.max() - max(others), abs=1e-12)
+            assert m.beam_gap_margin[b, side] > 0.0
+
+
+@pytest.mark.parametrize("turn", [0.003, 0.03, 0.3, 1.0])
+def test_the_contact_bound_is_never_below_the_exact_reach(layer10, turn):
+    """Engine.contact_reach (the bound by which may_touch skips a pair) is at least the
+    exact reach of polygon i past polygon j along the rest normal n of their edge,
+    max_i(v . n) - min_j(v . n) over the turned and shifted vertices (numpy), for every
+    beam of the L = 10 layer, turns up to ~1 rad; and for small turns it is close to it
+    (the bound is what makes the skip worth having)."""
+    lat, layer, e = layer10["lat"], layer10["layer"], layer10["engine"]
+    free = ~lat.polygon_boundary
+    m = e.model
+    slack = []
+    for seed in range(3):
+        rng = np.random.default_rng(200 + seed)
+        q = np.zeros((lat.n_polygons, 3))
+        q[free, :2] = rng.normal(0.0, 0.01, (free.sum(), 2))
+        q[free, 2] = rng.normal(0.0, turn, free.sum())
+        e.reset()
+        e.set_q(q)
+        bound = e.contact_reach()
+        e.reset()
+        for b in range(lat.n_beams):
+            n = m.beam_gap_axis[b]
+            P = ref.current_vertices(layer, q, lat.beam_i[b])
+            Q = ref.current_vertices(layer, q, lat.beam_j[b])
+            exact = (P @ n).max() - (Q @ n).min()
+            assert bound[b] >= exact - 1e-12, (b, bound[b], exact)
+            slack.append(bound[b] - exact)
+    if turn <= 0.003:
+        assert np.median(slack) <= 1e-4, np.median(slack)
+
+
+@pytest.mark.parametrize("L, seed, side_needed", [(12, 0, 0), (10, 12, 1)])
+def test_the_contact_bound_holds_where_a_vertex_other_than_the_edge_ends_leads(ti_f64, L, seed, side_needed):
+    """Layers whose polygons have vertices barely behind a shared edge (smallest stored
+    margins): one polygon of each such beam turned alone through -0.6..0.6 rad. In the
+    first layer on polygon i's side, in the second on j's, a vertex other than the edge's
+    ends then leads the reach by more than the ends' own bound allows (checked here in
+    numpy), and Engine.contact_reach stays at or above the exact reach (numpy)."""
+    p = Params(L=L, seed=seed)
+    lat = build_lattice(p)
+    et, tt = draw_thresholds(lat.n_beams, p)
+    layer = ref.RefLayer.from_lattice(lat, p, et, tt)
+    e = make_engine(lat, p, eps_th=et, theta_th=tt)
+    m = e.model
+    free = ~lat.polygon_boundary
+    ends_bound_short = [0, 0]
+    for side, sign in ((0, 1.0), (1, -1.0)):
+        poly = (lat.beam_i, lat.beam_j)[side]
+        chosen = [b for b in np.argsort(m.beam_gap_margin[:, side]) if free[poly[b]]][:6]
+        for b in chosen:
+            n = m.beam_gap_axis[b]
+            arm, t = m.beam_gap_arm[b, side], m.beam_gap_turn[b, 2 * side:2 * side + 2]
+            for phi in np.linspace(-0.6, 0.6, 49):
+                q = np.zeros((lat.n_polygons, 3))
+                q[poly[b], 2] = phi
+                e.set_q(q)
+                bound = e.contact_reach()[b]
+                P = ref.current_vertices(layer, q, lat.beam_i[b])
+                Q = ref.current_vertices(layer, q, lat.beam_j[b])
+                exact = (P @ n).max() - (Q @ n).min()
+                assert bound >= exact - 1e-12, (b, side, phi, bound, exact)
+                # how far the turned polygon leads beyond its rest support (the edge's ends),
+                # against the bound the ends alone would give
+                W = (P, Q)[side]
+                lead = (sign * (W @ n)).max() - (sign * (lat.beam_edge[b] @ n)).max()
+                ends_only = max(sign * phi * t[0], sign * phi * t[1]) + arm * phi * phi * (0.5 + abs(phi) / 6)
+                ends_bound_short[side] += lead > ends_only + 1e-12
+    assert ends_bound_short[side_needed] > 0, ends_bound_short

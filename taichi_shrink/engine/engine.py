@@ -104,6 +104,9 @@ class Engine:
         self.beam_gap_axis = ti.field(vec2, max(B, 1))
         self.beam_gap0 = ti.field(real, max(B, 1))
         self.beam_gap_arm = ti.field(vec2, max(B, 1))
+        self.beam_edge_j = ti.field(ti.i32, max(B, 1))
+        self.beam_gap_turn = ti.Vector.field(4, real, max(B, 1))
+        self.beam_gap_margin = ti.field(vec2, max(B, 1))
         # ---- evolving state
         self.q = [ti.field(vec3, N) for _ in range(self.order)]
         self.polygon_force = ti.field(vec3, N)        #: (F_x, F_y, M) [dyn, dyn cm]
@@ -171,7 +174,7 @@ class Engine:
                      "polygon_beam_offset", "beam_i", "beam_j", "beam_sample",
                      "beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
                      "beam_inv_theta_th", "beam_contact_k", "beam_slot_i", "beam_slot_j",
-                     "beam_gap_axis", "beam_gap0", "beam_gap_arm"):
+                     "beam_gap_axis", "beam_gap0", "beam_gap_arm", "beam_edge_j", "beam_gap_turn", "beam_gap_margin"):
             arr = np.asarray(getattr(m, name))
             if arr.shape[0] == 0:
                 continue
@@ -409,17 +412,35 @@ class Engine:
 
     @ti.func
     def may_touch(self, b):
-        """False when polygons i and j are surely apart: along the initial edge normal,
-        polygon i reaches at most gap0 + (u_i . n) + |phi_i| arm_i beyond its rest extent
-        and j at least -(|phi_j| arm_j) + (u_j . n) (a rotation by phi moves a vertex at
-        distance r by at most |phi| r). Skips the exact overlap for open cracks."""
+        """False when polygons i and j are surely apart (see :meth:`gap_reach`): skips the
+        exact overlap for open cracks."""
+        return self.gap_reach(b) >= 0.0
+
+    @ti.func
+    def gap_reach(self, b):
+        """An upper bound of how far polygon i reaches past polygon j along n, the rest
+        normal of their shared edge (from i to j) [cm]; negative: surely apart.
+
+        At rest i reaches gap0 beyond j's nearest vertex along n. A rotation by phi moves
+        a vertex v about the centroid to v + phi (z x v) + w with |w| <= |v| phi^2 (1/2 +
+        |phi|/6), and any vertex by at most |phi| |v|. The edge's two ends lead i's reach
+        (j's from the other side); every other vertex of i stays ``margin`` behind them
+        at rest. So i reaches at most u_i . n + max(phi_i t_1, phi_i t_2) + arm_i phi_i^2
+        (1/2 + |phi_i|/6), or |phi_i| arm_i - margin_i if an other vertex leads, with t the
+        ends' (z x v) . n; the same bound from below for j."""
         i, j = self.beam_i[b], self.beam_j[b]
         n = self.beam_gap_axis[b]
         qi, qj = self.q[0][i], self.q[0][j]
         arm = self.beam_gap_arm[b]
-        reach = (self.beam_gap0[b] + qi[0] * n[0] + qi[1] * n[1] + ti.abs(qi[2]) * arm[0]
-                 - (qj[0] * n[0] + qj[1] * n[1]) + ti.abs(qj[2]) * arm[1])
-        return reach >= 0.0
+        turn = self.beam_gap_turn[b]
+        margin = self.beam_gap_margin[b]
+        pi, pj = qi[2], qj[2]
+        ahead_i = ti.max(ti.max(pi * turn[0], pi * turn[1]) + arm[0] * pi * pi * (0.5 + ti.abs(pi) / 6.0),
+                         ti.abs(pi) * arm[0] - margin[0])
+        behind_j = ti.min(ti.min(pj * turn[2], pj * turn[3]) - arm[1] * pj * pj * (0.5 + ti.abs(pj) / 6.0),
+                          margin[1] - ti.abs(pj) * arm[1])
+        return (self.beam_gap0[b] + qi[0] * n[0] + qi[1] * n[1] + ahead_i
+                - (qj[0] * n[0] + qj[1] * n[1]) - behind_j)
 
     @ti.func
     def contact_force(self, b):
@@ -433,46 +454,28 @@ class Engine:
             self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
-    def separated_along(self, axis, P, n_p, Q, n_q):
-        """True when the projections of polygons P and Q on ``axis`` do not overlap, P's
-        towards the axis' negative side (max_P <= min_Q)."""
-        max_p = -1e30
-        min_q = 1e30
-        for k in range(n_p):
-            max_p = ti.max(max_p, P[k, 0] * axis[0] + P[k, 1] * axis[1])
-        for k in range(n_q):
-            min_q = ti.min(min_q, Q[k, 0] * axis[0] + Q[k, 1] * axis[1])
-        return max_p <= min_q
-
-    @ti.func
     def overlap_force(self, b):
         """F = Y A_ov / L_ij, normal to the contact line, applied at its middle."""
         i, j = self.beam_i[b], self.beam_j[b]
         P, n_p, c_i = self.polygon_vertices(i)
         Q, n_q, c_j = self.polygon_vertices(j)
-        # separating-axis tests before the exact overlap: along the chord, then along the
-        # normal of the polygons' shared edge at rest (convex polygons apart along any
-        # axis do not overlap)
         axis = (c_j - c_i).normalized()
-        apart = self.separated_along(axis, P, n_p, Q, n_q)
-        if not apart:
-            apart = self.separated_along(self.beam_gap_axis[b], P, n_p, Q, n_q)
         f_i = ti.Vector([0.0, 0.0, 0.0])
         f_j = ti.Vector([0.0, 0.0, 0.0])
-        if not apart:
-            area, centroid, count, p1, p2 = overlap_polygon(P, n_p, Q, n_q)
-            if area > 0.0:
-                normal = axis
-                point = centroid
-                if count >= 2 and (p2 - p1).norm() > 0.0:
-                    line = (p2 - p1).normalized()
-                    normal = ti.Vector([-line[1], line[0]])
-                    if normal.dot(c_j - c_i) < 0.0:
-                        normal = -normal
-                    point = 0.5 * (p1 + p2)
-                F = self.beam_contact_k[b] * area * normal   # force on j
-                f_j = ti.Vector([F[0], F[1], cross2(point - c_j, F)])
-                f_i = ti.Vector([-F[0], -F[1], cross2(point - c_i, -F)])
+        # P clipped by Q's shared edge first: for an open crack that empties it at once
+        area, centroid, count, p1, p2 = overlap_polygon(P, n_p, Q, n_q, self.beam_edge_j[b])
+        if area > 0.0:
+            normal = axis
+            point = centroid
+            if count >= 2 and (p2 - p1).norm() > 0.0:
+                line = (p2 - p1).normalized()
+                normal = ti.Vector([-line[1], line[0]])
+                if normal.dot(c_j - c_i) < 0.0:
+                    normal = -normal
+                point = 0.5 * (p1 + p2)
+            F = self.beam_contact_k[b] * area * normal   # force on j
+            f_j = ti.Vector([F[0], F[1], cross2(point - c_j, F)])
+            f_i = ti.Vector([-F[0], -F[1], cross2(point - c_i, -F)])
         return f_i, f_j
 
     @ti.func
@@ -581,6 +584,18 @@ class Engine:
     def forces(self) -> np.ndarray:
         """(N, 3) polygon forces and torques of the last :meth:`compute_forces`."""
         return self.polygon_force.to_numpy().astype(np.float64)
+
+    def contact_reach(self) -> np.ndarray:
+        """(B,) :meth:`gap_reach` of every beam at the current positions [cm]."""
+        out = np.zeros(self.model.n_beams, np.float64)
+        if self.model.n_beams:
+            self._contact_reach(out)
+        return out
+
+    @ti.kernel
+    def _contact_reach(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        for b in range(self.n_beams):
+            out[b] = ti.cast(self.gap_reach(b), ti.f64)
 
     def beam_end_forces(self) -> np.ndarray:
         """(B, 2, 3) force/torque of each beam (or contact) on its ends i and j."""

@@ -69,6 +69,9 @@ class Model:
     beam_gap_axis: np.ndarray    #: (B, 2) unit normal of the initial shared edge, from i to j
     beam_gap0: np.ndarray        #: (B,) max_i(v . axis) - min_j(v . axis) at rest [cm] (0: touching)
     beam_gap_arm: np.ndarray     #: (B, 2) largest vertex distance from the centroid of i, of j [cm]
+    beam_edge_j: np.ndarray      #: (B,) i32, k such that j's edge from vertex k to k+1 is the shared edge
+    beam_gap_turn: np.ndarray    #: (B, 4) (z x v) . axis of the shared edge's ends v about i (2), about j (2) [cm]
+    beam_gap_margin: np.ndarray  #: (B, 2) how far i's other vertices stay behind the edge along axis, j's ahead [cm]
     polygon_offset: np.ndarray   #: (S+1,) first polygon of each sample
     beam_offset: np.ndarray      #: (S+1,) first beam of each sample
 
@@ -167,6 +170,33 @@ def assemble(samples: list[SampleSpec]) -> Model:
         put("beam_gap_axis", axis)
         put("beam_gap0", hi - lo)
         put("beam_gap_arm", np.stack([arm[lat.beam_i], arm[lat.beam_j]], axis=1))
+        # the shared edge's two ends lead the reach of i along the axis and of j against
+        # it: the turn of each end about each centroid, and the lead over the other vertices
+        ends = lat.beam_edge                                               # (B, 2, 2)
+        turn = []
+        for c in (lat.polygon_centroid[bi_], lat.polygon_centroid[bj_]):
+            v = ends - c[:, None, :]
+            turn.append(-v[..., 1] * axis[:, None, 0] + v[..., 0] * axis[:, None, 1])
+        put("beam_gap_turn", np.concatenate(turn, axis=1))
+        margin = []
+        for side, sign in ((bi_, 1.0), (bj_, -1.0)):
+            proj = sign * np.einsum("bkd,bd->bk", rel[side], axis)        # NaN-padded
+            pts = rel[side] + lat.polygon_centroid[side][:, None, :]
+            at_end = np.zeros(proj.shape, bool)
+            for e in range(2):
+                at_end |= np.hypot(*np.moveaxis(pts - ends[:, e][:, None, :], -1, 0)) < 1e-9
+            lead = np.nanmax(proj, axis=1)
+            rest = np.where(at_end | np.isnan(proj), -np.inf, proj)
+            margin.append(np.maximum(lead - rest.max(axis=1), 0.0))
+        put("beam_gap_margin", np.stack(margin, axis=1))
+        # the shared edge among j's edges: the one whose midpoint is the edge's midpoint
+        nv_j = nv[bj_]
+        k = np.arange(MAX_VERTS)
+        nxt = np.where(k[None, :] + 1 < nv_j[:, None], k[None, :] + 1, 0)
+        vj = rel[bj_]
+        mid = 0.5 * (vj + vj[np.arange(b)[:, None], nxt]) + lat.polygon_centroid[bj_][:, None, :]
+        off = np.hypot(*np.moveaxis(mid - lat.beam_edge.mean(axis=1)[:, None, :], -1, 0))
+        put("beam_edge_j", np.argmin(np.where(np.isnan(off), np.inf, off), axis=1).astype(np.int32))
         n_off.append(base + n)
         b_off.append(b_off[-1] + b)
 
@@ -195,4 +225,6 @@ def assemble(samples: list[SampleSpec]) -> Model:
         beam_d=cat["beam_d"], beam_inv_eps_th2=cat["beam_inv_eps_th2"],
         beam_inv_theta_th=cat["beam_inv_theta_th"], beam_contact_k=cat["beam_contact_k"],
         beam_gap_axis=cat["beam_gap_axis"], beam_gap0=cat["beam_gap0"], beam_gap_arm=cat["beam_gap_arm"],
+        beam_edge_j=cat["beam_edge_j"], beam_gap_turn=cat["beam_gap_turn"],
+        beam_gap_margin=cat["beam_gap_margin"],
         polygon_offset=np.array(n_off), beam_offset=np.array(b_off))

@@ -102,11 +102,13 @@ def _segment_cut(p, q, a, b):
 
 
 @ti.func
-def overlap_polygon(P, n_p, Q, n_q):
+def overlap_polygon(P, n_p, Q, n_q, e0):
     """Intersection of two convex counter-clockwise polygons (Sutherland–Hodgman), and
     the points where their boundaries cross (the ends of the contact line).
 
-    P, Q: MAX_VERTS x 2 vertex matrices with n_p, n_q vertices used.
+    P, Q: MAX_VERTS x 2 vertex matrices with n_p, n_q vertices used; P is clipped by
+    Q's edges in turn from edge e0 on (from vertex e0 to e0 + 1; any e0 gives the same
+    intersection: the edge facing P first cuts P down to the overlap soonest).
     Returns (area [cm^2], centroid [cm], count, p1, p2): the intersection's area (0 if
     disjoint) and centroid, and its ``count`` vertices where the boundary of P meets the
     boundary of Q, the first one p1 and p2 the one farthest from it.
@@ -115,18 +117,21 @@ def overlap_polygon(P, n_p, Q, n_q):
     P's boundary (-1) or on the line of Q's edge e (e). A vertex whose arriving and
     leaving edges lie one on P and one on Q is a crossing of the two boundaries. A
     clipping edge with every vertex on its inner side leaves the polygon as it is and is
-    skipped.
+    skipped. The clipped polygon lives in one half of a two-part buffer and each clip
+    writes the other half.
     """
-    buf = ti.Matrix.zero(float, MAX_CLIP, 2)
-    lab = ti.Vector([-1] * MAX_CLIP)
+    buf = ti.Matrix.zero(float, 2 * MAX_CLIP, 2)
+    lab = ti.Vector([-1] * (2 * MAX_CLIP))
     for k in range(n_p):
         buf[k, 0] = P[k, 0]
         buf[k, 1] = P[k, 1]
     m = n_p
-    out = ti.Matrix.zero(float, MAX_CLIP, 2)
-    out_lab = ti.Vector([-1] * MAX_CLIP)
-    for e in range(n_q):
+    src = 0
+    for t in range(n_q):
         if m > 0:
+            e = e0 + t
+            if e >= n_q:
+                e -= n_q
             a = ti.Vector([Q[e, 0], Q[e, 1]])
             e1 = e + 1
             if e1 == n_q:
@@ -135,38 +140,38 @@ def overlap_polygon(P, n_p, Q, n_q):
             ab = b - a
             inside = True
             for i in range(m):
-                if cross2(ab, ti.Vector([buf[i, 0], buf[i, 1]]) - a) < 0.0:
+                if cross2(ab, ti.Vector([buf[src + i, 0], buf[src + i, 1]]) - a) < 0.0:
                     inside = False
                     break
             if not inside:
+                dst = MAX_CLIP - src
                 mo = 0
-                prev = ti.Vector([buf[m - 1, 0], buf[m - 1, 1]])
+                prev = ti.Vector([buf[src + m - 1, 0], buf[src + m - 1, 1]])
                 pin = cross2(ab, prev - a) >= 0.0
                 for i in range(m):
-                    cur = ti.Vector([buf[i, 0], buf[i, 1]])
+                    cur = ti.Vector([buf[src + i, 0], buf[src + i, 1]])
                     cin = cross2(ab, cur - a) >= 0.0
                     if cin:
                         if not pin and mo < MAX_CLIP:      # entering: along the clip line
                             x = _segment_cut(prev, cur, a, b)
-                            out[mo, 0] = x[0]
-                            out[mo, 1] = x[1]
-                            out_lab[mo] = e
+                            buf[dst + mo, 0] = x[0]
+                            buf[dst + mo, 1] = x[1]
+                            lab[dst + mo] = e
                             mo += 1
                         if mo < MAX_CLIP:
-                            out[mo, 0] = cur[0]
-                            out[mo, 1] = cur[1]
-                            out_lab[mo] = lab[i]
+                            buf[dst + mo, 0] = cur[0]
+                            buf[dst + mo, 1] = cur[1]
+                            lab[dst + mo] = lab[src + i]
                             mo += 1
                     elif pin and mo < MAX_CLIP:            # leaving: along prev -> cur
                         x = _segment_cut(prev, cur, a, b)
-                        out[mo, 0] = x[0]
-                        out[mo, 1] = x[1]
-                        out_lab[mo] = lab[i]
+                        buf[dst + mo, 0] = x[0]
+                        buf[dst + mo, 1] = x[1]
+                        lab[dst + mo] = lab[src + i]
                         mo += 1
                     prev = cur
                     pin = cin
-                buf = out
-                lab = out_lab
+                src = dst
                 m = mo
     area = 0.0
     cx = 0.0
@@ -175,20 +180,20 @@ def overlap_polygon(P, n_p, Q, n_q):
     p1 = ti.Vector([0.0, 0.0])
     p2 = ti.Vector([0.0, 0.0])
     if m >= 3:
-        ox, oy = buf[0, 0], buf[0, 1]
+        ox, oy = buf[src, 0], buf[src, 1]
         best = -1.0
         for k in range(m):
             k1 = k + 1
             if k1 == m:
                 k1 = 0
-            x0, y0 = buf[k, 0] - ox, buf[k, 1] - oy
-            x1, y1 = buf[k1, 0] - ox, buf[k1, 1] - oy
+            x0, y0 = buf[src + k, 0] - ox, buf[src + k, 1] - oy
+            x1, y1 = buf[src + k1, 0] - ox, buf[src + k1, 1] - oy
             c = x0 * y1 - x1 * y0
             area += c
             cx += (x0 + x1) * c
             cy += (y0 + y1) * c
-            if (lab[k] < 0) != (lab[k1] < 0):              # P's boundary meets Q's at k
-                x = ti.Vector([buf[k, 0], buf[k, 1]])
+            if (lab[src + k] < 0) != (lab[src + k1] < 0):      # P's boundary meets Q's at k
+                x = ti.Vector([buf[src + k, 0], buf[src + k, 1]])
                 if count == 0:
                     p1 = x
                 else:
