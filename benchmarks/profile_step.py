@@ -108,9 +108,12 @@ def main(argv: list[str] | None = None) -> int:
     e = sim.engine
     nb, npoly = sim.model.n_beams, sim.model.n_polygons
     broken = int(e.broken_counts().sum())
+    intact = e.beam_intact.to_numpy()[:nb] != 0
+    candidates = int(((e.contact_reach() >= 0.0) & ~intact).sum())   # pass Engine.may_touch
     how = (f"after a real run to strain {eps:.4g}" if late_state is not None else
            f"after the warm-up (sudden strain {eps:.4g})")
-    out(f"L = {args.L}, delta = {args.delta:g}: {npoly} polygons, {nb} beams, {broken} broken {how}; "
+    out(f"L = {args.L}, delta = {args.delta:g}: {npoly} polygons, {nb} beams, {broken} broken {how} "
+        f"({candidates} of them pass the contact bound to the exact overlap); "
         f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     out()
 

@@ -1,0 +1,142 @@
+"""Two revisions of the package timed against each other, alternately, in one session: the
+ratio is what an optimisation gained (this host's speed drifts by tens of per cent within
+minutes, so only interleaved timings compare).
+
+    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|run] [--rounds 3]
+
+BASE and NEW are git revisions (NEW: the working tree when omitted); each is checked out
+into a temporary worktree and imported from there (``PYTHONPATH``), one child process per
+timing, BASE and NEW alternating.
+
+- ``late-step`` (default): the team kernel's time per step on an L = 80 layer loaded by a
+  real run (δ = ``--delta``, to strain ``--late``; the state is made once, by NEW, and
+  loaded by both), ``--threads`` threads, 300 steps per launch, the median of 5 launches.
+- ``run``: one run of the sweep protocol, ``--L`` to strain 0.05 with ``--elastic-speedup
+  10`` on one thread; the child's CPU time, Taichi start-up and lattice build included.
+
+Prints each timing, then the median per revision and NEW/BASE.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+_CHILD = r'''
+import json, resource, sys, time
+import numpy as np
+args = json.loads(sys.argv[1])
+import taichi as ti
+import taichi_shrink
+from taichi_shrink.params import Params
+from taichi_shrink.simulation import Simulation
+FIELDS = ("q_corrected", "beam_intact", "beam_broken_at", "beam_broken_step", "sample_broken")
+if args["what"] == "make-state":
+    taichi_shrink.init(threads=2)
+    run = Simulation([Params(L=80, seed=0, delta=args["delta"], until=args["late"])])
+    run.run()
+    d = {f"q{k}": f.to_numpy() for k, f in enumerate(run.engine.q)}
+    d.update({n: getattr(run.engine, n).to_numpy() for n in FIELDS})
+    np.savez(args["state"], n=run.n, **d)
+    print(json.dumps({"broken": int((d["beam_intact"][:run.model.n_beams] == 0).sum())}))
+elif args["what"] == "late-step":
+    team = args["threads"]
+    taichi_shrink.init(threads=team)
+    d = np.load(args["state"])
+    p = Params(L=80, seed=0, delta=args["delta"])
+    sim = Simulation([p], serial=True, team=team)
+    for k, f in enumerate(sim.engine.q):
+        f.from_numpy(d[f"q{k}"])
+    for name in FIELDS:
+        getattr(sim.engine, name).from_numpy(d[name])
+    per, n = p.strain_rate * p.dt, int(d["n"])
+    sim.engine.advance(n, 50, per, 0.0)
+    ti.sync()
+    n += 50
+    t = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        sim.engine.advance(n, 300, per, 0.0)
+        ti.sync()
+        n += 300
+        t.append((time.perf_counter() - t0) / 300 * 1e6)
+    print(json.dumps({"value": sorted(t)[2], "unit": "us per step"}))
+else:
+    taichi_shrink.init(threads=1)
+    p = Params(L=args["L"], seed=args["seed"], delta=args["delta"], until=0.05, elastic_speedup=10)
+    sim = Simulation([p])
+    sim.run()
+    cpu = resource.getrusage(resource.RUSAGE_SELF)
+    print(json.dumps({"value": cpu.ru_utime + cpu.ru_stime, "unit": "CPU-s per run"}))
+'''
+
+
+def _worktree(rev: str, where: Path) -> Path:
+    path = where / rev.replace("/", "_")
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-f", str(path), rev],
+                   check=True, capture_output=True)
+    return path
+
+
+def _child(src: Path, args: dict) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(src))
+    out = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(args)], cwd=src, env=env,
+                         check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("base")
+    ap.add_argument("new", nargs="?", help="default: the working tree")
+    ap.add_argument("--what", choices=("late-step", "run"), default="late-step")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1, help="late-step: team threads")
+    ap.add_argument("--delta", type=float, default=0.6)
+    ap.add_argument("--late", type=float, default=0.045, help="late-step: strain of the state")
+    ap.add_argument("--L", type=int, default=80, help="run: lattice size")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    with tempfile.TemporaryDirectory(prefix="ts-compare-") as tmp:
+        tmp = Path(tmp)
+        trees = {"base": _worktree(args.base, tmp)}
+        trees["new"] = _worktree(args.new, tmp) if args.new else ROOT
+        job = {"what": args.what, "threads": args.threads, "delta": args.delta, "late": args.late,
+               "L": args.L, "seed": args.seed, "state": str(tmp / "state.npz")}
+        try:
+            if args.what == "late-step":
+                made = _child(trees["new"], dict(job, what="make-state"))
+                print(f"state: L = 80, delta = {args.delta:g}, strain {args.late:g}, "
+                      f"{made['broken']} beams broken")
+            values: dict[str, list[float]] = {"base": [], "new": []}
+            unit = ""
+            for r in range(args.rounds):
+                for name in ("base", "new"):
+                    res = _child(trees[name], job)
+                    values[name].append(res["value"])
+                    unit = res["unit"]
+                    print(f"round {r + 1}: {name:4s} {res['value']:.1f} {unit}", flush=True)
+            med = {k: statistics.median(v) for k, v in values.items()}
+            label = {"base": args.base, "new": args.new or "working tree"}
+            for k in ("base", "new"):
+                print(f"median {label[k]}: {med[k]:.1f} {unit}")
+            print(f"new / base: {med['new'] / med['base']:.3f}")
+        finally:
+            for name, path in trees.items():
+                if path != ROOT:
+                    subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(path)],
+                                   capture_output=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
