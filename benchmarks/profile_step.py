@@ -108,12 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     e = sim.engine
     nb, npoly = sim.model.n_beams, sim.model.n_polygons
     broken = int(e.broken_counts().sum())
-    intact = e.beam_intact.to_numpy()[:nb] != 0
-    candidates = int(((e.contact_reach() >= 0.0) & ~intact).sum())   # pass Engine.may_touch
     how = (f"after a real run to strain {eps:.4g}" if late_state is not None else
            f"after the warm-up (sudden strain {eps:.4g})")
-    out(f"L = {args.L}, delta = {args.delta:g}: {npoly} polygons, {nb} beams, {broken} broken {how} "
-        f"({candidates} of them pass the contact bound to the exact overlap); "
+    out(f"L = {args.L}, delta = {args.delta:g}: {npoly} polygons, {nb} beams, {broken} broken {how}; "
         f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     out()
 
@@ -188,6 +185,13 @@ def main(argv: list[str] | None = None) -> int:
     out(f"run to strain {args.until:g} ({steps} steps, team of {run_sim.engine.team}): {wall:.2f} s, of which "
         f"{inside[0]:.2f} s in {inside[1]} launches of the team kernel; outside it "
         f"{(wall - inside[0]) / steps * 1e6:.1f} µs per step ({100 * (wall - inside[0]) / wall:.1f} %)")
+    # counted last, on a freshly loaded copy (the timings above moved the layer; a kernel
+    # launched before them slowed the serial launches)
+    fresh = loaded(serial=True, team=1).engine
+    intact = fresh.beam_intact.to_numpy()[:nb] != 0
+    candidates = int(((fresh.contact_reach() >= 0.0) & ~intact).sum())   # pass Engine.may_touch
+    out(f"contacts: {candidates} of the {broken} broken beams pass the bound to the exact overlap "
+        f"(Engine.gap_reach) in the profiled state")
     if args.out:
         from pathlib import Path
         Path(args.out).write_text("\n".join(lines) + "\n")

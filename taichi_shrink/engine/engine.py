@@ -594,6 +594,7 @@ class Engine:
 
     @ti.kernel
     def _contact_reach(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        ti.loop_config(serialize=self.serial)
         for b in range(self.n_beams):
             out[b] = ti.cast(self.gap_reach(b), ti.f64)
 
