@@ -673,6 +673,28 @@ def test_contact_of_two_squares(grid3):
         assert np.all(f == 0.0), (q5, f)
 
 
+def shuffled_q(lat, rng, shift, turn):
+    """(N, 3) q with the free polygons shifted (normal, sd ``shift`` [cm]) and turned
+    (normal, sd ``turn`` [rad]) at random; boundary polygons at rest."""
+    free = ~lat.polygon_boundary
+    q = np.zeros((lat.n_polygons, 3))
+    q[free, :2] = rng.normal(0.0, shift, (free.sum(), 2))
+    q[free, 2] = rng.normal(0.0, turn, free.sum())
+    return q
+
+
+def contact_end_forces(e, q):
+    """(B, 2, 3) end forces of every beam of engine ``e`` at ``q`` with all beams broken
+    (contacts only); the engine is reset afterwards."""
+    e.reset()
+    e.set_q(q)
+    e.set_intact(np.zeros(e.model.n_beams, np.int32))
+    e.compute_forces(0.0)
+    fb = e.beam_end_forces()
+    e.reset()
+    return fb
+
+
 def test_every_contact_of_a_shuffled_layer_equals_the_reference(layer10):
     """Every beam of the L = 10 layer broken and the free polygons shifted (|u| ~ 0.04)
     and turned (|phi| ~ 0.03) at random, so that neighbours overlap in every geometry the
@@ -681,18 +703,8 @@ def test_every_contact_of_a_shuffled_layer_equals_the_reference(layer10):
     crossings, not Sutherland-Hodgman) to 1e-10; pairs the reference finds apart get no
     force beyond rounding slivers."""
     lat, layer, e = layer10["lat"], layer10["layer"], layer10["engine"]
-    rng = np.random.default_rng(7)
-    n = lat.n_polygons
-    q = np.zeros((n, 3))
-    free = ~lat.polygon_boundary
-    q[free, :2] = rng.normal(0.0, 0.04, (free.sum(), 2))
-    q[free, 2] = rng.normal(0.0, 0.03, free.sum())
-    e.reset()
-    e.set_q(q)
-    e.set_intact(np.zeros(lat.n_beams, np.int32))
-    e.compute_forces(0.0)
-    fb = e.beam_end_forces()
-    e.reset()
+    q = shuffled_q(lat, np.random.default_rng(7), 0.04, 0.03)
+    fb = contact_end_forces(e, q)
     checked = apart = 0
     scale = max(np.abs(fb).max(), 1e-300)
     for b in range(lat.n_beams):
@@ -710,7 +722,7 @@ def test_every_contact_of_a_shuffled_layer_equals_the_reference(layer10):
 @pytest.mark.parametrize("turn", [0.003, 0.03, 0.3, 1.0])
 def test_no_overlapping_pair_is_skipped_by_the_contact_bound(layer10, turn, shift):
     """Engine.may_touch skips the exact overlap for pairs it proves apart. With every beam
-    broken, turns of every size up to |phi| ~ 0.3 rad and no shift (neighbours touch
+    broken, turns of every size up to |phi| ~ 1 rad and no shift (neighbours touch
     along their edges, and overlap only where a turn swings an edge's end into the
     neighbour) or small ones (|u| ~ 0.01: cracks barely open or closed), every pair the
     numpy reference finds overlapping gets the reference's force: a pair wrongly
@@ -718,20 +730,11 @@ def test_no_overlapping_pair_is_skipped_by_the_contact_bound(layer10, turn, shif
     at angles ~ |phi|, which makes the crossings ill-conditioned by ~1/|phi|: there the
     forces agree to 1e-7 instead of 1e-10."""
     lat, layer, e = layer10["lat"], layer10["layer"], layer10["engine"]
-    free = ~lat.polygon_boundary
     tol = 1e-10 if shift > 0 else 1e-7
     overlapping = 0
     for seed in range(3):
-        rng = np.random.default_rng(100 + seed)
-        q = np.zeros((lat.n_polygons, 3))
-        q[free, :2] = rng.normal(0.0, shift, (free.sum(), 2))
-        q[free, 2] = rng.normal(0.0, turn, free.sum())
-        e.reset()
-        e.set_q(q)
-        e.set_intact(np.zeros(lat.n_beams, np.int32))
-        e.compute_forces(0.0)
-        fb = e.beam_end_forces()
-        e.reset()
+        q = shuffled_q(lat, np.random.default_rng(100 + seed), shift, turn)
+        fb = contact_end_forces(e, q)
         for b in range(lat.n_beams):
             fr, info = ref.contact_force_pair(layer, q, b, info=True)
             if info["area"] > 1e-12:
@@ -773,14 +776,10 @@ def test_the_contact_bound_is_never_below_the_exact_reach(layer10, turn):
     beam of the L = 10 layer, turns up to ~1 rad; and for small turns it is close to it
     (the bound is what makes the skip worth having)."""
     lat, layer, e = layer10["lat"], layer10["layer"], layer10["engine"]
-    free = ~lat.polygon_boundary
     m = e.model
     slack = []
     for seed in range(3):
-        rng = np.random.default_rng(200 + seed)
-        q = np.zeros((lat.n_polygons, 3))
-        q[free, :2] = rng.normal(0.0, 0.01, (free.sum(), 2))
-        q[free, 2] = rng.normal(0.0, turn, free.sum())
+        q = shuffled_q(lat, np.random.default_rng(200 + seed), 0.01, turn)
         e.reset()
         e.set_q(q)
         bound = e.contact_reach()

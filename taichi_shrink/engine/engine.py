@@ -459,13 +459,12 @@ class Engine:
         i, j = self.beam_i[b], self.beam_j[b]
         P, n_p, c_i = self.polygon_vertices(i)
         Q, n_q, c_j = self.polygon_vertices(j)
-        axis = (c_j - c_i).normalized()
         f_i = ti.Vector([0.0, 0.0, 0.0])
         f_j = ti.Vector([0.0, 0.0, 0.0])
         # P clipped by Q's shared edge first: for an open crack that empties it at once
         area, centroid, count, p1, p2 = overlap_polygon(P, n_p, Q, n_q, self.beam_edge_j[b])
         if area > 0.0:
-            normal = axis
+            normal = ti.Vector([0.0, 0.0])
             point = centroid
             if count >= 2 and (p2 - p1).norm() > 0.0:
                 line = (p2 - p1).normalized()
@@ -473,6 +472,8 @@ class Engine:
                 if normal.dot(c_j - c_i) < 0.0:
                     normal = -normal
                 point = 0.5 * (p1 + p2)
+            else:                                        # one inside the other: along the chord
+                normal = (c_j - c_i).normalized()
             F = self.beam_contact_k[b] * area * normal   # force on j
             f_j = ti.Vector([F[0], F[1], cross2(point - c_j, F)])
             f_i = ti.Vector([-F[0], -F[1], cross2(point - c_i, -F)])

@@ -178,7 +178,7 @@ def assemble(samples: list[SampleSpec]) -> Model:
             v = ends - c[:, None, :]
             turn.append(-v[..., 1] * axis[:, None, 0] + v[..., 0] * axis[:, None, 1])
         put("beam_gap_turn", np.concatenate(turn, axis=1))
-        margin = []
+        margin, end_vertex = [], []
         for side, sign in ((bi_, 1.0), (bj_, -1.0)):
             proj = sign * np.einsum("bkd,bd->bk", rel[side], axis)        # NaN-padded
             pts = rel[side] + lat.polygon_centroid[side][:, None, :]
@@ -188,15 +188,13 @@ def assemble(samples: list[SampleSpec]) -> Model:
             lead = np.nanmax(proj, axis=1)
             rest = np.where(at_end | np.isnan(proj), -np.inf, proj)
             margin.append(np.maximum(lead - rest.max(axis=1), 0.0))
+            end_vertex.append(at_end)
         put("beam_gap_margin", np.stack(margin, axis=1))
-        # the shared edge among j's edges: the one whose midpoint is the edge's midpoint
-        nv_j = nv[bj_]
+        # the shared edge among j's edges: the one from an end of it to the other
         k = np.arange(MAX_VERTS)
-        nxt = np.where(k[None, :] + 1 < nv_j[:, None], k[None, :] + 1, 0)
-        vj = rel[bj_]
-        mid = 0.5 * (vj + vj[np.arange(b)[:, None], nxt]) + lat.polygon_centroid[bj_][:, None, :]
-        off = np.hypot(*np.moveaxis(mid - lat.beam_edge.mean(axis=1)[:, None, :], -1, 0))
-        put("beam_edge_j", np.argmin(np.where(np.isnan(off), np.inf, off), axis=1).astype(np.int32))
+        nxt = np.where(k[None, :] + 1 < nv[bj_][:, None], k[None, :] + 1, 0)
+        at_j = end_vertex[1]
+        put("beam_edge_j", np.argmax(at_j & at_j[np.arange(b)[:, None], nxt], axis=1).astype(np.int32))
         n_off.append(base + n)
         b_off.append(b_off[-1] + b)
 
