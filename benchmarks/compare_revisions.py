@@ -2,7 +2,7 @@
 ratio is what an optimisation gained (this host's speed drifts by tens of per cent within
 minutes, so only interleaved timings compare).
 
-    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|run] [--rounds 3]
+    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|run|movie] [--rounds 3]
 
 BASE and NEW are git revisions (NEW: the working tree when omitted); each is checked out
 into a temporary worktree and imported from there (``PYTHONPATH``), one child process per
@@ -12,7 +12,15 @@ timing, BASE and NEW alternating.
   real run (δ = ``--delta``, to strain ``--late``; the state is made once, by NEW, and
   loaded by both), ``--threads`` threads, 300 steps per launch, the median of 5 launches.
 - ``run``: one run of the sweep protocol, ``--L`` to strain 0.05 with ``--elastic-speedup
-  10`` on one thread; the child's CPU time, Taichi start-up and lattice build included.
+  10`` on one thread; the child's CPU time, Taichi start-up, lattice build and kernel
+  compilation included. Round r runs seed ``--seed`` + r - 1 in both revisions: a new
+  seed per round, as in a sweep, where every run has a seed of its own (a revision whose
+  kernels depend on the seed's beam count compiles them for each; Taichi's offline cache
+  keeps what it compiled, so pick seeds not run before to see that).
+- ``movie``: the demo's run (``taichi-shrink run --L 80 --until 0.05 --movie m.mp4``: 2
+  threads, 201 frames); the wall time of ``Simulation.run``, the renderer built and
+  compiled before it as the command line does. ``benchmarks/bench_movie.py`` splits the
+  cost of a movie into its parts.
 
 Prints each timing, then the median per revision and NEW/BASE.
 """
@@ -53,10 +61,17 @@ elif args["what"] == "late-step":
     d = np.load(args["state"])
     p = Params(L=80, seed=0, delta=args["delta"])
     sim = Simulation([p], serial=True, team=team)
+    def load(field, a):
+        # the revisions may allocate the beam arrays at other lengths: the first entries
+        # are the beams, the rest keeps its reset value
+        cur = field.to_numpy()
+        k = min(len(cur), len(a))
+        cur[:k] = a[:k]
+        field.from_numpy(cur)
     for k, f in enumerate(sim.engine.q):
-        f.from_numpy(d[f"q{k}"])
+        load(f, d[f"q{k}"])
     for name in FIELDS:
-        getattr(sim.engine, name).from_numpy(d[name])
+        load(getattr(sim.engine, name), d[name])
     per, n = p.strain_rate * p.dt, int(d["n"])
     sim.engine.advance(n, 50, per, 0.0)
     ti.sync()
@@ -69,6 +84,18 @@ elif args["what"] == "late-step":
         n += 300
         t.append((time.perf_counter() - t0) / 300 * 1e6)
     print(json.dumps({"value": sorted(t)[2], "unit": "us per step"}))
+elif args["what"] == "movie":
+    import tempfile
+    from taichi_shrink.viz.movie import LiveOutput
+    taichi_shrink.init(threads=2)
+    sim = Simulation([Params(L=args["L"], seed=args["seed"], until=0.05)])
+    with tempfile.TemporaryDirectory() as tmp:
+        live = LiveOutput(sim.lattices[0], sim.specs[0].eps_th, movie=f"{tmp}/m.mp4", until=0.05)
+        live.prepare()
+        t0 = time.perf_counter()
+        sim.run(observers=[live])
+        wall = time.perf_counter() - t0
+    print(json.dumps({"value": wall, "unit": "s per run with a movie"}))
 else:
     taichi_shrink.init(threads=1)
     p = Params(L=args["L"], seed=args["seed"], delta=args["delta"], until=0.05, elastic_speedup=10)
@@ -97,13 +124,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("base")
     ap.add_argument("new", nargs="?", help="default: the working tree")
-    ap.add_argument("--what", choices=("late-step", "run"), default="late-step")
+    ap.add_argument("--what", choices=("late-step", "run", "movie"), default="late-step")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1, help="late-step: team threads")
     ap.add_argument("--delta", type=float, default=0.6)
     ap.add_argument("--late", type=float, default=0.045, help="late-step: strain of the state")
-    ap.add_argument("--L", type=int, default=80, help="run: lattice size")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--L", type=int, default=80, help="run, movie: lattice size")
+    ap.add_argument("--seed", type=int, default=0, help="run: the first round's seed")
     args = ap.parse_args(argv)
 
     with tempfile.TemporaryDirectory(prefix="ts-compare-") as tmp:
@@ -121,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             unit = ""
             for r in range(args.rounds):
                 for name in ("base", "new"):
-                    res = _child(trees[name], job)
+                    res = _child(trees[name], dict(job, seed=args.seed + r))
                     values[name].append(res["value"])
                     unit = res["unit"]
                     print(f"round {r + 1}: {name:4s} {res['value']:.1f} {unit}", flush=True)

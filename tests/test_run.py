@@ -69,6 +69,37 @@ def test_same_seed_same_result_other_seed_differs(ti_f64, run_file):
         not np.allclose(np.nan_to_num(res.broken_at[:50]), np.nan_to_num(other.broken_at[:50]))
 
 
+def test_layers_of_one_size_share_the_engine_field_shapes(ti_f64, monkeypatch):
+    """Seeds of one size differ by a few beams and vertices. The engine allocates its beam
+    and vertex arrays at capacity(count), so that their kernels (compiled for the
+    fields' shapes) serve every seed instead of being compiled anew for each. The
+    padding changes nothing: a run equals, bit for bit, the same run with arrays of
+    exactly the counts, and leaves the padded beams untouched."""
+    import taichi_shrink.engine.engine as engine
+    from taichi_shrink.simulation import Simulation
+    n = np.arange(1, 400_000, 997)
+    c = np.array([engine.capacity(k) for k in n])
+    assert np.all(c >= n) and np.all(np.diff(c) >= 0)
+    assert np.all(c[n > 1024] <= n[n > 1024] * (1 + 1 / 64))
+    assert engine.capacity(18882) == engine.capacity(18890)     # the L = 80 seeds' beam counts
+    params = [Params(L=20, until=0.03, strain_rate=2.0, delta=0.3, seed=s) for s in (0, 2, 3)]
+    sims = [Simulation(p) for p in params]
+    assert len({s.model.n_beams for s in sims}) == 3              # the seeds do differ
+    shapes = {tuple(f.shape for f in (s.engine.beam_i, s.engine.slot_force, s.engine.polygon_vert_rel))
+              for s in sims}
+    assert len(shapes) == 1
+    padded = sims[1].run()[0]
+    e, B = sims[1].engine, sims[1].model.n_beams
+    assert e.beam_i.shape[0] > B and np.isfinite(padded.broken_at).sum() > 50
+    assert np.all(e.beam_intact.to_numpy()[B:] == 1) and np.all(np.isnan(e.beam_broken_at.to_numpy()[B:]))
+    monkeypatch.setattr(engine, "capacity", lambda k: max(int(k), 1))
+    exact = Simulation(params[1])
+    assert exact.engine.beam_i.shape[0] == B
+    res = exact.run()[0]
+    np.testing.assert_array_equal(res.broken_at, padded.broken_at)
+    np.testing.assert_array_equal(res.data.history["kinetic_energy"], padded.data.history["kinetic_energy"])
+
+
 def test_batch_equals_each_sample_alone(ti_f64):
     ps = [Params(**SMALL, delta=d, seed=s) for d, s in ((0.0, 1), (0.5, 2), (0.9, 3))]
     batch = simulate_batch(ps, serial=True)

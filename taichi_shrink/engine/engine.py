@@ -33,7 +33,7 @@ from .model import Model
 from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
-__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX"]
+__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity"]
 
 #: most threads of the team kernel
 TEAM_MAX = 8
@@ -42,6 +42,20 @@ TEAM_MAX = 8
 TEAM_SPREAD = 512
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
+
+
+
+def capacity(n: int) -> int:
+    """Rounded-up length [elements] of an array of ``n`` beams or vertices: at least
+    1024, and beyond that the smallest m 2**k >= n with 64 <= m < 128, at most 1/64
+    (1.6 %) more than n. Counts that differ by a few, as from seed to seed, give the
+    same capacity (except across a step of the ladder)."""
+    n = max(int(n), 1)
+    step = 1
+    while n > 127 * step:
+        step *= 2
+    return max(1024, -(-n // step) * step)
+
 
 #: Gear fifth-order corrector coefficients for velocity-dependent forces (Allen & Tildesley)
 GEAR_CORRECTOR = (3.0 / 16.0, 251.0 / 360.0, 1.0, 11.0 / 18.0, 1.0 / 6.0, 1.0 / 60.0)
@@ -78,6 +92,12 @@ class Engine:
         self.order = 6 if integrator == "gear5" else 3
         N, B, S = model.n_polygons, model.n_beams, model.n_samples
         V = len(model.polygon_vert_rel)
+        # the beam and vertex arrays are allocated at a rounded-up capacity, and the kernels
+        # loop over the counts held in the field ``size``: Taichi compiles a kernel for the
+        # shapes of the fields it touches, so layers of one size (whose beam and vertex
+        # counts differ by a few from seed to seed) share their compiled kernels, in this
+        # process and in Taichi's offline cache, instead of compiling anew for every seed
+        Bc = capacity(B)
         vec2, vec3 = ti.types.vector(2, real), ti.types.vector(3, real)
         # ---- static layer
         self.polygon_r0 = ti.field(vec2, N)
@@ -88,38 +108,38 @@ class Engine:
         self.polygon_Ds = ti.field(real, N)
         self.polygon_gamma = ti.field(real, N)
         self.polygon_vert_offset = ti.field(ti.i32, N + 1)
-        self.polygon_vert_rel = ti.field(vec2, max(V, 1))
+        self.polygon_vert_rel = ti.field(vec2, capacity(V))
         self.polygon_beam_offset = ti.field(ti.i32, N + 1)
-        self.beam_i = ti.field(ti.i32, max(B, 1))
-        self.beam_j = ti.field(ti.i32, max(B, 1))
-        self.beam_sample = ti.field(ti.i32, max(B, 1))
-        self.beam_d0 = ti.field(vec2, max(B, 1))
-        self.beam_l0 = ti.field(real, max(B, 1))
-        self.beam_Db = ti.field(real, max(B, 1))
-        self.beam_beta = ti.field(real, max(B, 1))
-        self.beam_d = ti.field(real, max(B, 1))
-        self.beam_inv_eps_th2 = ti.field(real, max(B, 1))
-        self.beam_inv_theta_th = ti.field(real, max(B, 1))
-        self.beam_contact_k = ti.field(real, max(B, 1))
-        self.beam_gap_axis = ti.field(vec2, max(B, 1))
-        self.beam_gap0 = ti.field(real, max(B, 1))
-        self.beam_gap_arm = ti.field(vec2, max(B, 1))
-        self.beam_edge_j = ti.field(ti.i32, max(B, 1))
-        self.beam_gap_turn = ti.Vector.field(4, real, max(B, 1))
-        self.beam_gap_margin = ti.field(vec2, max(B, 1))
+        self.beam_i = ti.field(ti.i32, Bc)
+        self.beam_j = ti.field(ti.i32, Bc)
+        self.beam_sample = ti.field(ti.i32, Bc)
+        self.beam_d0 = ti.field(vec2, Bc)
+        self.beam_l0 = ti.field(real, Bc)
+        self.beam_Db = ti.field(real, Bc)
+        self.beam_beta = ti.field(real, Bc)
+        self.beam_d = ti.field(real, Bc)
+        self.beam_inv_eps_th2 = ti.field(real, Bc)
+        self.beam_inv_theta_th = ti.field(real, Bc)
+        self.beam_contact_k = ti.field(real, Bc)
+        self.beam_gap_axis = ti.field(vec2, Bc)
+        self.beam_gap0 = ti.field(real, Bc)
+        self.beam_gap_arm = ti.field(vec2, Bc)
+        self.beam_edge_j = ti.field(ti.i32, Bc)
+        self.beam_gap_turn = ti.Vector.field(4, real, Bc)
+        self.beam_gap_margin = ti.field(vec2, Bc)
         # ---- evolving state
         self.q = [ti.field(vec3, N) for _ in range(self.order)]
         self.polygon_force = ti.field(vec3, N)        #: (F_x, F_y, M) [dyn, dyn cm]
         #: force/torque of each beam (or contact) on its two polygons, stored in the
         #: polygons' gather order: polygon p sums slot_force[polygon_beam_offset[p]:...+1]]
-        self.slot_force = ti.field(vec3, max(2 * B, 1))
-        self.beam_slot_i = ti.field(ti.i32, max(B, 1))   #: where the force on i goes
-        self.beam_slot_j = ti.field(ti.i32, max(B, 1))   #: where the force on j goes
-        self.beam_intact = ti.field(ti.i32, max(B, 1))
-        self.beam_broken_at = ti.field(ti.f64, max(B, 1))
-        self.beam_broken_step = ti.field(ti.i32, max(B, 1))
-        self.beam_eps_b = ti.field(real, max(B, 1))
-        self.beam_theta = ti.field(real, max(B, 1))
+        self.slot_force = ti.field(vec3, 2 * Bc)
+        self.beam_slot_i = ti.field(ti.i32, Bc)   #: where the force on i goes
+        self.beam_slot_j = ti.field(ti.i32, Bc)   #: where the force on j goes
+        self.beam_intact = ti.field(ti.i32, Bc)
+        self.beam_broken_at = ti.field(ti.f64, Bc)
+        self.beam_broken_step = ti.field(ti.i32, Bc)
+        self.beam_eps_b = ti.field(real, Bc)
+        self.beam_theta = ti.field(real, Bc)
         self.sample_broken = ti.field(ti.i32, S)
         self.sample_bad = ti.field(ti.i32, S)
         self.max_criterion = ti.field(real, ())   #: largest criterion of an intact beam since reset
@@ -131,6 +151,8 @@ class Engine:
         self.team_stuck = ti.field(ti.i32, ())
         #: (2, TEAM_MAX + 1) i32, polygon (row 0) and beam (row 1) ranges of the team threads
         self.team_bounds = ti.field(ti.i32, (2, TEAM_MAX + 1))
+        #: (2,) i32, the number of polygons and of beams: the kernels' loop bounds
+        self.size = ti.field(ti.i32, 2)
         self.n_beams = B
         self.n_polygons = N
         # on the CPU a parallel loop costs ~0.1 ms to launch here, and a sleeping thread
@@ -139,6 +161,7 @@ class Engine:
         from ..runtime import current
         on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
         self.serial = on_cpu if serial is None else bool(serial)
+        self.size.from_numpy(np.array([N, B], np.int32))
         self.set_team(self._team_size(team))
         self._upload()
         self.reset()
@@ -328,35 +351,35 @@ class Engine:
         """Gear: Taylor (Pascal-triangle) prediction of the six scaled derivatives;
         Verlet: half kick and drift."""
         ti.loop_config(serialize=self.serial)
-        for p in range(self.n_polygons):
+        for p in range(self.size[0]):
             self.predict_polygon(p)
 
     @ti.kernel
     def beam_forces(self, eps: ti.f64):
         """Corotational Timoshenko force and torque of every intact beam (MODEL §2)."""
         ti.loop_config(serialize=self.serial)
-        for b in range(self.n_beams):
+        for b in range(self.size[1]):
             self.beam_force(b, eps)
 
     @ti.kernel
     def contact_forces(self):
         """Repulsion between polygons whose beam has broken (MODEL §3)."""
         ti.loop_config(serialize=self.serial)
-        for b in range(self.n_beams):
+        for b in range(self.size[1]):
             self.contact_force(b)
 
     @ti.kernel
     def gather_forces(self):
         """Each polygon sums its beams (in beam order), substrate spring and damping."""
         ti.loop_config(serialize=self.serial)
-        for p in range(self.n_polygons):
+        for p in range(self.size[0]):
             self.gather_polygon(p)
 
     @ti.kernel
     def integrate(self):
         """Gear corrector, or the second Verlet half kick; fixed polygons stay put."""
         ti.loop_config(serialize=self.serial)
-        for p in range(self.n_polygons):
+        for p in range(self.size[0]):
             self.integrate_polygon(p)
             self.q_corrected[p] = self.q[0][p]
 
@@ -364,7 +387,7 @@ class Engine:
     def break_beams(self, eps: ti.f64, n: ti.i32):
         """Break, irreversibly, every beam whose criterion reaches 1 (MODEL §4)."""
         ti.loop_config(serialize=self.serial)
-        for b in range(self.n_beams):
+        for b in range(self.size[1]):
             self.break_beam(b, eps, n)
 
     # ---------------------------------------------------------------- per element
@@ -543,7 +566,7 @@ class Engine:
     @ti.kernel
     def check_state(self, max_disp: float):
         """Flag samples with non-finite or runaway displacements/rotations."""
-        for p in range(self.n_polygons):
+        for p in range(self.size[0]):
             if self.polygon_free[p]:
                 u = self.q[0][p]
                 d = ti.sqrt(u[0] * u[0] + u[1] * u[1])
@@ -552,7 +575,7 @@ class Engine:
 
     @ti.kernel
     def _measure(self, eps: ti.f64):
-        for b in range(self.n_beams):
+        for b in range(self.size[1]):
             i, j = self.beam_i[b], self.beam_j[b]
             _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
                                                     self.beam_l0[b], eps)
@@ -596,7 +619,7 @@ class Engine:
     @ti.kernel
     def _contact_reach(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1)):
         ti.loop_config(serialize=self.serial)
-        for b in range(self.n_beams):
+        for b in range(self.size[1]):
             out[b] = ti.cast(self.gap_reach(b), ti.f64)
 
     def beam_end_forces(self) -> np.ndarray:
