@@ -44,7 +44,6 @@ TEAM_SPREAD = 512
 TEAM_PATIENCE = 1 << 30
 
 
-
 def capacity(n: int) -> int:
     """Rounded-up length [elements] of an array of ``n`` beams or vertices: at least
     1024, and beyond that the smallest m 2**k >= n with 64 <= m < 128, at most 1/64
