@@ -80,6 +80,36 @@ def test_movie_refuses_bad_frames_and_paths(tmp_path):
         MovieWriter(blocker / "e.mp4")
 
 
+def test_frames_are_handed_over_in_the_background_and_an_encoder_failure_is_raised(tmp_path):
+    """append() queues the frame for the feeding thread and returns; the frames arrive in
+    order (a frame changed by the caller after append(copy=True) is not affected); an
+    ffmpeg that stops mid-way is reported by a later append or by close, as an
+    OutputPathError naming the movie, and leaves no file under the final name."""
+    path = tmp_path / "q.mp4"
+    fs = frames(6)
+    with MovieWriter(path, fps=12, queue_frames=1) as mw:
+        for f in fs:
+            mw.append(f)
+            f[:] = 0                                  # the queued copy is not touched
+    _, got = decode(path)
+    assert len(got) == 6
+    assert got[5][:, -5:, 0].mean() > 150 and got[0][:, -5:, 0].mean() < 60
+    with pytest.raises(ParameterError, match="'queue_frames'"):
+        MovieWriter(tmp_path / "z.mp4", queue_frames=0)
+
+    broken = tmp_path / "broken.mp4"
+    mw = MovieWriter(broken, queue_frames=1)
+    mw.append(frames(1)[0])
+    mw._proc.kill()
+    mw._proc.wait()
+    with pytest.raises(OutputPathError, match="broken.mp4"):
+        for f in frames(50):
+            mw.append(f)
+        mw.close()
+    assert mw.close() is None
+    assert not broken.exists() and not list(tmp_path.glob(".broken*"))
+
+
 def test_png_is_atomic_and_reproducible(tmp_path):
     f = frames(3)[1]
     a, b = write_png(tmp_path / "a.png", f), write_png(tmp_path / "b.png", f)

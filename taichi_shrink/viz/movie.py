@@ -1,10 +1,10 @@
 """Frames to files: MP4 movies streamed through ffmpeg, PNG stills, and the live output
 that the run loop drives while the simulation runs.
 
-- :class:`MovieWriter` pipes RGB frames to ffmpeg (imageio-ffmpeg's bundled binary, at a
-  lower priority than the simulation) as H.264 (libx264), yuv420p, ``+faststart``: an MP4
-  a browser plays. Frames are not kept in
-  memory. The movie is written under a temporary name beside the target and renamed when
+- :class:`MovieWriter` pipes RGB frames, from a background thread, to ffmpeg
+  (imageio-ffmpeg's bundled binary, at a lower priority than the simulation) as H.264
+  (libx264), yuv420p, ``+faststart``: an MP4 a browser plays. Frames are not kept in
+  memory beyond a short queue. The movie is written under a temporary name beside the target and renamed when
   closed, so a file under the final name is always whole.
 - :func:`write_png` writes a still atomically (temporary file + rename).
 - :class:`LiveOutput` decides at which strains it wants a state (:meth:`LiveOutput.next_strain`),
@@ -17,8 +17,10 @@ from __future__ import annotations
 import logging
 import math
 import os
+import queue
 import subprocess
 import tempfile
+import threading
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -77,16 +79,24 @@ class MovieWriter:
         wait for each other at every pass of a time step, so an encoder that takes a core
         from one of them stalls all; at a lower priority it takes less (measured:
         benchmarks/OPTIMISATION.md, entry 15).
+    queue_frames : frames handed to ffmpeg by a background thread (>= 1): :meth:`append`
+        returns once the frame is queued, so the caller does not wait while ffmpeg reads
+        the previous frames; it waits only when this many are already queued. At most
+        ``queue_frames + 1`` frames are held in memory (OPTIMISATION.md, entry 29).
 
     ffmpeg (imageio-ffmpeg's bundled binary, one encoding thread) starts with the first
     frame, whose size fixes the movie's (width and height must be even for yuv420p). Use
-    as a context manager or call :meth:`close`.
+    as a context manager or call :meth:`close`. An error of ffmpeg's (it stopped, the disk
+    is full) is raised by the next :meth:`append` or by :meth:`close`.
     """
 
     def __init__(self, path: str | Path, fps: float = 30, *, crf: int = 20, preset: str = "ultrafast",
-                 nice: int = 10) -> None:
+                 nice: int = 10, queue_frames: int = 2) -> None:
         if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
             raise ParameterError(f"parameter 'fps' = {fps!r} is out of range; allowed: 0 < fps")
+        if isinstance(queue_frames, bool) or not isinstance(queue_frames, int) or queue_frames < 1:
+            raise ParameterError(f"parameter 'queue_frames' = {queue_frames!r} is out of range; "
+                                 f"allowed: an integer >= 1")
         self.path = _check_movie_path(path)
         self.fps = float(fps)
         self.crf = int(crf)
@@ -98,6 +108,10 @@ class MovieWriter:
         self._errors = None
         self._tmp: Path | None = None
         self._closed = False
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_frames)
+        self._feeder: threading.Thread | None = None
+        self._failure: BaseException | None = None
+        self._written = False
 
     def _start(self, height: int, width: int) -> None:
         import imageio_ffmpeg
@@ -121,18 +135,57 @@ class MovieWriter:
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                                       stderr=self._errors, preexec_fn=lower_priority)
         self.size = (height, width)
+        self._feeder = threading.Thread(target=self._feed, name="movie-feeder", daemon=True)
+        self._feeder.start()
 
-    def append(self, frame: np.ndarray) -> None:
-        """Add one (H, W, 3) uint8 frame; every frame must have the first one's size."""
+    def _feed(self) -> None:
+        """The background thread: writes queued frames to ffmpeg's stdin until None comes;
+        after a failure it keeps draining the queue (so that no caller blocks) and drops
+        the frames."""
+        while True:
+            f = self._queue.get()
+            if f is None:
+                return
+            if self._failure is None:
+                try:
+                    self._proc.stdin.write(memoryview(f).cast("B"))
+                except BaseException as exc:        # noqa: BLE001 -- reported by append/close
+                    self._failure = exc
+
+    def _failure_error(self) -> BaseException:
+        exc = self._failure
+        if isinstance(exc, OSError):                  # a broken pipe: ffmpeg stopped
+            return OutputPathError(f"movie file {str(self.path)!r}: ffmpeg stopped: {self._stderr()}")
+        return exc
+
+    def _abort(self) -> None:
+        """After a failure: end the feeding thread and ffmpeg, drop the unfinished file,
+        raise the failure; the movie is closed."""
+        self._closed = True
+        self._queue.put(None)                         # the feeder drops what is queued
+        self._feeder.join()
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._proc.wait()
+        error = self._failure_error()
+        self._discard()
+        self._errors.close()
+        raise error from None
+
+    def append(self, frame: np.ndarray, *, copy: bool = True) -> None:
+        """Add one (H, W, 3) uint8 frame; every frame must have the first one's size.
+
+        The frame is written by a background thread; with ``copy=False`` it is queued as
+        it is, and the caller must not change it afterwards.
+        """
         if self._closed:
             raise ParameterError(f"movie {str(self.path)!r} is already closed")
         f = _check_frame(frame, self.size)
         if self._proc is None:
             self._start(*f.shape[:2])
-        try:
-            self._proc.stdin.write(memoryview(f).cast("B"))
-        except BrokenPipeError:
-            raise OutputPathError(f"movie file {str(self.path)!r}: ffmpeg stopped: {self._stderr()}") from None
+        if self._failure is not None:
+            self._abort()
+        self._queue.put(f.copy() if copy and f is frame else f)
         self.n_frames += 1
 
     def _stderr(self) -> str:
@@ -144,12 +197,14 @@ class MovieWriter:
     def close(self) -> Path | None:
         """Finish the movie and move it to its name; returns the path (None: no frames)."""
         if self._closed:
-            return self.path if self.n_frames else None
+            return self.path if self._written else None
         self._closed = True
         if self._proc is None:
             log.warning("movie %s: no frames, nothing written", self.path)
             return None
         try:
+            self._queue.put(None)
+            self._feeder.join()
             try:
                 self._proc.stdin.close()
             except BrokenPipeError:
@@ -158,7 +213,10 @@ class MovieWriter:
             if code != 0:
                 raise OutputPathError(f"movie file {str(self.path)!r}: ffmpeg failed (exit {code}): "
                                       f"{self._stderr()}")
+            if self._failure is not None:
+                raise self._failure_error() from None
             _publish(self._tmp, self.path)
+            self._written = True
         except BaseException:
             if self._proc.poll() is None:
                 self._proc.kill()
@@ -362,7 +420,7 @@ class LiveOutput:
                 return
         renderer = self._get_renderer()
         if frame_due:
-            self._writer.append(renderer.render(self.mode, **kw))
+            self._writer.append(renderer.render(self.mode, **kw), copy=False)   # a new array
             # the first frame strictly after this state (a state a hair below a frame's
             # strain counts as that frame)
             k = math.floor((strain + self._slack(strain)) / self.frame_every) + 1
