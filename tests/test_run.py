@@ -79,8 +79,7 @@ def test_layers_of_one_size_share_the_engine_field_shapes(ti_f64, monkeypatch):
     from taichi_shrink.simulation import Simulation
     n = np.arange(1, 400_000, 997)
     c = np.array([engine.capacity(k) for k in n])
-    assert np.all(c >= n) and np.all(np.diff(c) >= 0)
-    assert np.all(c[n > 1024] <= n[n > 1024] * (1 + 1 / 64))
+    assert np.all(c >= n) and np.all(np.diff(c) >= 0) and np.all(c <= n * (1 + 1 / 16))
     assert engine.capacity(18882) == engine.capacity(18890)     # the L = 80 seeds' beam counts
     params = [Params(L=20, until=0.03, strain_rate=2.0, delta=0.3, seed=s) for s in (0, 2, 3)]
     sims = [Simulation(p) for p in params]

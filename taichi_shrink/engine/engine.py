@@ -45,15 +45,15 @@ TEAM_PATIENCE = 1 << 30
 
 
 def capacity(n: int) -> int:
-    """Rounded-up length [elements] of an array of ``n`` beams or vertices: at least
-    1024, and beyond that the smallest m 2**k >= n with 64 <= m < 128, at most 1/64
-    (1.6 %) more than n. Counts that differ by a few, as from seed to seed, give the
-    same capacity (except across a step of the ladder)."""
+    """Rounded-up length [elements] of an array of ``n`` beams or vertices: ``n`` itself
+    below 32, else the smallest m 2**k >= n with 16 <= m < 32, at most 1/16 (6.25 %) more
+    than n. Counts that differ by a few, as from seed to seed, mostly give the same
+    capacity (not across a step of the ladder)."""
     n = max(int(n), 1)
     step = 1
-    while n > 127 * step:
+    while n > 31 * step:
         step *= 2
-    return max(1024, -(-n // step) * step)
+    return -(-n // step) * step
 
 
 #: Gear fifth-order corrector coefficients for velocity-dependent forces (Allen & Tildesley)
