@@ -4,8 +4,8 @@ that the run loop drives while the simulation runs.
 - :class:`MovieWriter` pipes RGB frames, from a background thread, to ffmpeg
   (imageio-ffmpeg's bundled binary, at a lower priority than the simulation) as H.264
   (libx264), yuv420p, ``+faststart``: an MP4 a browser plays. Frames are not kept in
-  memory beyond a short queue. The movie is written under a temporary name beside the target and renamed when
-  closed, so a file under the final name is always whole.
+  memory beyond a short queue. The movie is written under a temporary name beside the
+  target and renamed when closed, so a file under the final name is always whole.
 - :func:`write_png` writes a still atomically (temporary file + rename).
 - :class:`LiveOutput` decides at which strains it wants a state (:meth:`LiveOutput.next_strain`),
   renders it (:class:`~taichi_shrink.viz.frames.FrameRenderer`) and appends it to the movie
@@ -158,20 +158,6 @@ class MovieWriter:
             return OutputPathError(f"movie file {str(self.path)!r}: ffmpeg stopped: {self._stderr()}")
         return exc
 
-    def _abort(self) -> None:
-        """After a failure: end the feeding thread and ffmpeg, drop the unfinished file,
-        raise the failure; the movie is closed."""
-        self._closed = True
-        self._queue.put(None)                         # the feeder drops what is queued
-        self._feeder.join()
-        if self._proc.poll() is None:
-            self._proc.kill()
-        self._proc.wait()
-        error = self._failure_error()
-        self._discard()
-        self._errors.close()
-        raise error from None
-
     def append(self, frame: np.ndarray, *, copy: bool = True) -> None:
         """Add one (H, W, 3) uint8 frame; every frame must have the first one's size.
 
@@ -184,7 +170,7 @@ class MovieWriter:
         if self._proc is None:
             self._start(*f.shape[:2])
         if self._failure is not None:
-            self._abort()
+            self.close()                              # raises the failure, drops the file
         self._queue.put(f.copy() if copy and f is frame else f)
         self.n_frames += 1
 
@@ -210,11 +196,11 @@ class MovieWriter:
             except BrokenPipeError:
                 pass
             code = self._proc.wait()
+            if self._failure is not None:
+                raise self._failure_error() from None
             if code != 0:
                 raise OutputPathError(f"movie file {str(self.path)!r}: ffmpeg failed (exit {code}): "
                                       f"{self._stderr()}")
-            if self._failure is not None:
-                raise self._failure_error() from None
             _publish(self._tmp, self.path)
             self._written = True
         except BaseException:
