@@ -17,6 +17,10 @@ timing, BASE and NEW alternating.
   seed per round, as in a sweep, where every run has a seed of its own (a revision whose
   kernels depend on the seed's beam count compiles them for each; Taichi's offline cache
   keeps what it compiled, so pick seeds not run before to see that).
+- ``sweep``: a sweep of the paper's protocol, ``taichi-shrink sweep --L 80 --delta 0,0.6
+  --samples S --batch 1 --elastic-speedup 10 --until 0.05`` (two workers of one thread,
+  S runs each); the CPU time of the sweep and its workers per run, and the wall time.
+  Each round has seeds of its own (``--base-seed``), the same in both revisions.
 - ``movie``: the demo's run (``taichi-shrink run --L 80 --until 0.05 --movie m.mp4``: 2
   threads, 201 frames); the wall time of ``Simulation.run``, the renderer built and
   compiled before it as the command line does. ``benchmarks/bench_movie.py`` splits the
@@ -96,6 +100,20 @@ elif args["what"] == "movie":
         sim.run(observers=[live])
         wall = time.perf_counter() - t0
     print(json.dumps({"value": wall, "unit": "s per run with a movie"}))
+elif args["what"] == "sweep":
+    import subprocess, tempfile
+    n = 2 * args["samples"]
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-c", "import sys; from taichi_shrink.cli import main; sys.exit(main())",
+               "sweep", "--L", str(args["L"]), "--delta", "0,0.6", "--samples", str(args["samples"]),
+               "--batch", "1", "--elastic-speedup", "10", "--until", "0.05",
+               "--base-seed", str(args["seed"]), "--out", f"{tmp}/sweep", "-q"]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        wall = time.perf_counter() - t0
+    cpu = resource.getrusage(resource.RUSAGE_CHILDREN)
+    print(json.dumps({"value": (cpu.ru_utime + cpu.ru_stime) / n,
+                      "unit": f"CPU-s per run ({wall:.1f} s wall for {n} runs)"}))
 else:
     taichi_shrink.init(threads=1)
     p = Params(L=args["L"], seed=args["seed"], delta=args["delta"], until=0.05, elastic_speedup=10)
@@ -124,13 +142,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("base")
     ap.add_argument("new", nargs="?", help="default: the working tree")
-    ap.add_argument("--what", choices=("late-step", "run", "movie"), default="late-step")
+    ap.add_argument("--what", choices=("late-step", "run", "movie", "sweep"), default="late-step")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1, help="late-step: team threads")
     ap.add_argument("--delta", type=float, default=0.6)
     ap.add_argument("--late", type=float, default=0.045, help="late-step: strain of the state")
     ap.add_argument("--L", type=int, default=80, help="run, movie: lattice size")
-    ap.add_argument("--seed", type=int, default=0, help="run: the first round's seed")
+    ap.add_argument("--seed", type=int, default=0, help="run, sweep: the first round's seed")
+    ap.add_argument("--samples", type=int, default=3, help="sweep: samples per delta")
     args = ap.parse_args(argv)
 
     with tempfile.TemporaryDirectory(prefix="ts-compare-") as tmp:
@@ -138,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         trees = {"base": _worktree(args.base, tmp)}
         trees["new"] = _worktree(args.new, tmp) if args.new else ROOT
         job = {"what": args.what, "threads": args.threads, "delta": args.delta, "late": args.late,
-               "L": args.L, "seed": args.seed, "state": str(tmp / "state.npz")}
+               "L": args.L, "seed": args.seed, "samples": args.samples, "state": str(tmp / "state.npz")}
         try:
             if args.what == "late-step":
                 made = _child(trees["new"], dict(job, what="make-state"))
@@ -148,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
             unit = ""
             for r in range(args.rounds):
                 for name in ("base", "new"):
-                    res = _child(trees[name], dict(job, seed=args.seed + r))
+                    seed = args.seed + r * (2 * args.samples if args.what == "sweep" else 1)
+                    res = _child(trees[name], dict(job, seed=seed))
                     values[name].append(res["value"])
                     unit = res["unit"]
                     print(f"round {r + 1}: {name:4s} {res['value']:.1f} {unit}", flush=True)

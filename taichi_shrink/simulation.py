@@ -90,10 +90,15 @@ class Simulation:
     lattices : optional prebuilt lattices (default: built from each sample's parameters).
     serial : force the team kernel (True) or the per-step kernels (False); default by size.
     team : threads of the team kernel (default: the runtime's threads, at most the cores).
+    engine : the engine of an earlier Simulation to run this batch on, in the same Taichi
+        runtime (:meth:`Engine.load`: its compiled kernels are kept, the layer and state
+        replaced; same result as a new engine). It must fit (:meth:`Engine.fits`), else
+        ParameterError. Default: a new engine.
     """
 
     def __init__(self, params: Params | Sequence[Params], lattices: Sequence[Lattice] | None = None,
-                 *, serial: bool | None = None, team: int | None = None) -> None:
+                 *, serial: bool | None = None, team: int | None = None,
+                 engine: Engine | None = None) -> None:
         plist = [params] if isinstance(params, Params) else list(params)
         if not plist:
             raise ParameterError("a batch needs at least one sample")
@@ -111,8 +116,15 @@ class Simulation:
             eps_th, theta_th = draw_thresholds(lat.n_beams, p)
             self.specs.append(SampleSpec(p, lat, eps_th, theta_th))
         self.model = assemble(self.specs)
-        self.engine = Engine(self.model, p0.dt, p0.integrator, p0.tension_only, p0.contacts, serial=serial,
-                             team=team)
+        switches = (p0.dt, p0.integrator, p0.tension_only, p0.contacts)
+        if engine is None:
+            self.engine = Engine(self.model, *switches, serial=serial, team=team)
+        elif engine.fits(Engine.counts(self.model), *switches, serial=serial, team=team):
+            engine.load(self.model)
+            self.engine = engine
+        else:
+            raise ParameterError("the engine given does not fit this batch (other field shapes, time step, "
+                                 "integrator, switches or team threads); build a new one (engine=None)")
         w = self.model.omega_max() * p0.dt
         if w > 0.5:
             log.warning("omega_max * dt = %.2f exceeds 0.5 (bound); the integration may be unstable: "

@@ -99,6 +99,40 @@ def test_layers_of_one_size_share_the_engine_field_shapes(ti_f64, monkeypatch):
     np.testing.assert_array_equal(res.data.history["kinetic_energy"], padded.data.history["kinetic_energy"])
 
 
+def test_an_engine_reloaded_with_another_layer_runs_it_as_a_new_one_would(ti_f64):
+    """A sweep worker runs seed after seed on one engine (Engine.load): the second layer's
+    run on the first one's engine equals, bit for bit, its run on an engine of its own;
+    an engine that does not fit (other shapes, time step, runtime) is refused."""
+    from taichi_shrink.engine import Engine
+    from taichi_shrink.errors import ParameterError
+    from taichi_shrink.simulation import Simulation
+    first, second = (Params(L=20, until=0.03, strain_rate=2.0, delta=0.3, seed=s) for s in (0, 2))
+    a = Simulation(first)
+    ra = a.run()[0]
+    assert np.isfinite(ra.broken_at).sum() > 50         # the engine is left broken and moving
+    b = Simulation(second, engine=a.engine)
+    assert b.engine is a.engine and b.model.n_beams != a.model.n_beams
+    assert b.engine.model is b.model and b.engine.n_beams == b.model.n_beams
+    rb = b.run()[0]
+    fresh = Simulation(second)
+    assert fresh.engine is not a.engine
+    rf = fresh.run()[0]
+    np.testing.assert_array_equal(rb.broken_at, rf.broken_at)
+    np.testing.assert_array_equal(rb.data.beams["broken_step"], rf.data.beams["broken_step"])
+    for key in ("kinetic_energy", "broken"):
+        np.testing.assert_array_equal(rb.data.history[key], rf.data.history[key])
+    with pytest.raises(ParameterError, match="does not fit"):
+        Simulation(Params(L=16, seed=0), engine=a.engine)
+    with pytest.raises(ParameterError, match="does not fit"):
+        Simulation(Params(L=20, seed=2, dt=second.dt / 2), engine=a.engine)
+    with pytest.raises(ValueError, match="does not fit"):
+        a.engine.load(Simulation(Params(L=16, seed=0)).model)
+    counts = Engine.counts(b.model)
+    assert a.engine.fits(counts, second.dt, second.integrator, second.tension_only, second.contacts)
+    ts.init(arch="cpu", threads=2, precision="f64", force=True)   # drops the engine's fields
+    assert not a.engine.fits(counts, second.dt, second.integrator, second.tension_only, second.contacts)
+
+
 def test_batch_equals_each_sample_alone(ti_f64):
     ps = [Params(**SMALL, delta=d, seed=s) for d, s in ((0.0, 1), (0.5, 2), (0.9, 3))]
     batch = simulate_batch(ps, serial=True)

@@ -283,3 +283,28 @@ def test_folder_of_another_sweep_is_refused(reference, tmp_path, capsys):
     assert sorted(p.name for p in d.iterdir()) == sorted(before)
     rc = cli("sweep", *DEFINITION[:-2], "--strain-rate", "3", "--out", str(d), "-q")
     assert rc == 2 and "--strain-rate 3.0 here, 2.0 there" in capsys.readouterr().err
+
+
+def test_a_worker_runs_chunks_of_one_size_on_one_engine(ti_f64):
+    """A worker keeps its engine from chunk to chunk while the sizes fit (no runtime
+    restart, no new kernels), restarts the runtime for a chunk that does not fit, and
+    every chunk's runs equal the same runs simulated alone."""
+    from taichi_shrink import Params
+    from taichi_shrink.engine import Engine
+    from taichi_shrink.simulation import simulate
+    from taichi_shrink.sweep import runner
+    chunks = [[Params(L=20, until=0.02, strain_rate=2.0, delta=0.3, seed=s, threads=2)] for s in (0, 2)]
+    chunks.append([Params(L=12, until=0.02, strain_rate=2.0, delta=0.3, seed=0, threads=2)])
+    engines = []
+    for chunk in chunks:
+        out = runner.run_chunk(chunk, team=1)
+        engines.append(runner._ENGINE)
+        alone = simulate(chunk[0], team=1)
+        assert np.isfinite(alone.broken_at).any()
+        assert np.array_equal(out["data"][0].beams["broken_at"], alone.broken_at, equal_nan=True)
+        assert np.array_equal(out["data"][0].history["kinetic_energy"], alone.data.history["kinetic_energy"])
+    assert engines[1] is engines[0] and engines[2] is not engines[0]
+    p = chunks[1][0]
+    counts = Engine.counts(engines[0].model)
+    assert engines[2].n_polygons == 144      # in a restarted runtime, where the first engine's fields are gone
+    assert not engines[0].fits(counts, p.dt, p.integrator, p.tension_only, p.contacts, team=1)

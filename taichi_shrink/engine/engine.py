@@ -152,29 +152,63 @@ class Engine:
         self.team_bounds = ti.field(ti.i32, (2, TEAM_MAX + 1))
         #: (2,) i32, the number of polygons and of beams: the kernels' loop bounds
         self.size = ti.field(ti.i32, 2)
-        self.n_beams = B
-        self.n_polygons = N
+        self._shape = (N, Bc, capacity(V), S)
         # on the CPU a parallel loop costs ~0.1 ms to launch here, and a sleeping thread
         # ~1 ms to wake: the team kernel pays that once per chunk of steps, at every size
         # (L = 20 to 320, benchmarks/bench_table.md)
         from ..runtime import current
+        self._runtime = current()    # the fields live as long as this runtime (see fits)
         on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
         self.serial = on_cpu if serial is None else bool(serial)
+        self.team = self._team_size(team)     # the team kernel compiles for this many threads
+        self.load(model)
+
+    def fits(self, counts: tuple[int, int, int, int], dt: float, integrator: str = "gear5",
+             tension_only: bool = True, contacts: bool = True, serial: bool | None = None,
+             team: int | None = None) -> bool:
+        """Whether :meth:`load` can take a model of ``counts`` = (polygons, beams, vertices,
+        samples) (see :meth:`counts`): the same field shapes (polygons, beam and vertex
+        capacities, samples) and the same constants the kernels were compiled with (time
+        step, integrator, switches, kernel mode, team threads; the other arguments are the
+        constructor's), in the Taichi runtime this engine was built in (a restart drops
+        its fields)."""
+        from ..runtime import current
+        on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
+        N, B, V, S = counts
+        return (current() is self._runtime and (N, capacity(B), capacity(V), S) == self._shape
+                and float(dt) == self.dt
+                and integrator == self.integrator and bool(tension_only) == self.tension_only
+                and bool(contacts) == self.contacts
+                and (on_cpu if serial is None else bool(serial)) == self.serial
+                and self._team_size(team) == self.team)
+
+    @staticmethod
+    def counts(model: Model) -> tuple[int, int, int, int]:
+        """(polygons, beams, vertices, samples) of ``model``, for :meth:`fits`."""
+        return model.n_polygons, model.n_beams, len(model.polygon_vert_rel), model.n_samples
+
+    def load(self, model: Model) -> None:
+        """Put ``model`` into this engine's fields, at rest with every beam intact: a layer
+        of another seed, of the same shapes (:meth:`fits`), runs on the kernels already
+        compiled for this engine, which saves building and compiling a new one (what a
+        sweep worker does between runs). The result is the same, bit for bit, as on a new
+        engine."""
+        N, B, V, S = self.counts(model)
+        if (N, capacity(B), capacity(V), S) != self._shape:
+            raise ValueError(f"a model of {N} polygons, {B} beams, {V} vertices and {S} samples does not "
+                             f"fit this engine's fields (polygons, beam and vertex capacity, samples: "
+                             f"{self._shape})")
+        self.model = model
+        self.n_beams = B
+        self.n_polygons = N
         self.size.from_numpy(np.array([N, B], np.int32))
-        self.set_team(self._team_size(team))
+        # the polygons and the beams in `team` equal shares, one per team thread
+        bounds = np.zeros((2, TEAM_MAX + 1), np.int32)
+        for row, count in enumerate((N, B)):
+            bounds[row, :self.team + 1] = [count * w // self.team for w in range(self.team + 1)]
+        self.team_bounds.from_numpy(bounds)
         self._upload()
         self.reset()
-
-    def set_team(self, team: int) -> None:
-        """Split the polygons and the beams into ``team`` equal shares (called once: the
-        team kernel compiles for this many threads)."""
-        if not 1 <= team <= TEAM_MAX:
-            raise ValueError(f"team = {team} threads: allowed 1 to {TEAM_MAX}")
-        self.team = int(team)
-        bounds = np.zeros((2, TEAM_MAX + 1), np.int32)
-        for row, count in enumerate((self.n_polygons, self.n_beams)):
-            bounds[row, :team + 1] = [count * w // team for w in range(team + 1)]
-        self.team_bounds.from_numpy(bounds)
 
     @staticmethod
     def _team_size(team: int | None) -> int:

@@ -325,6 +325,7 @@ class Claims:
 # -------------------------------------------------------------- worker side
 _TAICHI_LOCK = threading.Lock()
 _CHUNKS_RUN = 0     # chunks this process has simulated
+_ENGINE = None      # the engine of the last chunk, for the next one that fits it
 _QUIET = False      # a local worker: keep Taichi's stdout lines off the terminal
 
 
@@ -370,28 +371,53 @@ def run_chunk(params: Sequence[Params], checkpoint: str | None = None,
     ``team``: threads of the team kernel (local workers share the cores out; a Dask
     worker, one per core by convention, uses one).
 
+    A batch that fits the engine of this process's previous batch (same sizes and
+    numerics: :meth:`~taichi_shrink.engine.Engine.fits`, as the runs of a sweep at one L
+    do) runs on it, with its kernels already compiled; otherwise the Taichi runtime is
+    restarted first (Taichi never frees fields, so a long-lived worker would grow by
+    every engine it built) and a new engine built. Either way the result is the same.
+
     Returns ``data`` (one :class:`~taichi_shrink.runfile.RunData` per run, not written),
-    ``wall`` and ``cpu`` seconds, ``steps``, ``worker`` (host:pid) and ``resumed`` (True
-    if continued from the checkpoint).
+    ``wall`` and ``cpu`` seconds (lattices, a runtime restart and the engine included),
+    ``steps``, ``worker`` (host:pid) and ``resumed`` (True if continued from the
+    checkpoint).
     """
-    global _CHUNKS_RUN
-    from ..runtime import init
-    from ..simulation import simulate_batch
+    global _CHUNKS_RUN, _ENGINE
+    from ..lattice import build_lattice
+    from ..runtime import current, init
+    from ..simulation import Simulation
     params = list(params)
     p0 = params[0]
     with _TAICHI_LOCK:
-        # Taichi never frees fields: restart the runtime after the first chunk, or a
-        # long-lived worker grows by the size of every batch it has run
-        with _stdout_to_devnull() if _QUIET else contextlib.nullcontext():
-            init(p0.arch, p0.threads, p0.precision, force=_CHUNKS_RUN > 0)
-        _CHUNKS_RUN += 1
         t0, c0 = time.perf_counter(), time.process_time()
+        lattices = [build_lattice(p) for p in params]
+        counts = (sum(lat.n_polygons for lat in lattices), sum(lat.n_beams for lat in lattices),
+                  sum(len(lat.polygon_verts) for lat in lattices), len(lattices))
+        state = current() or {}
+        engine = _ENGINE
+        if engine is not None and not (
+                (state.get("arch"), state.get("precision")) == (p0.arch, p0.precision)
+                and state.get("threads") == (p0.threads or os.cpu_count() or 1)
+                and engine.fits(counts, p0.dt, p0.integrator, p0.tension_only, p0.contacts, team=team)):
+            engine = None
+        if engine is None:
+            _ENGINE = None
+            with _stdout_to_devnull() if _QUIET else contextlib.nullcontext():
+                init(p0.arch, p0.threads, p0.precision, force=_CHUNKS_RUN > 0)
+        _CHUNKS_RUN += 1
         resumed = checkpoint is not None and Path(checkpoint).exists()
         kw = {}
         if checkpoint is not None:
             kw = dict(checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=True)
+
+        def simulate() -> list:
+            global _ENGINE
+            sim = Simulation(params, lattices, team=team, engine=_ENGINE)
+            _ENGINE = sim.engine
+            return sim.run(**kw)
+
         try:
-            results = simulate_batch(params, team=team, **kw)
+            results = simulate()
         except InputFileError:
             if not resumed:
                 raise
@@ -399,7 +425,7 @@ def run_chunk(params: Sequence[Params], checkpoint: str | None = None,
             log.warning("checkpoint %s cannot be used; starting the batch afresh", checkpoint)
             Path(checkpoint).unlink(missing_ok=True)
             resumed = False
-            results = simulate_batch(params, team=team, **kw)
+            results = simulate()
         return {"data": [r.data for r in results], "wall": time.perf_counter() - t0,
                 "cpu": time.process_time() - c0, "steps": results[0].steps,
                 "worker": f"{socket.gethostname()}:{os.getpid()}", "resumed": resumed}
