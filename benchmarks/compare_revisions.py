@@ -112,8 +112,8 @@ elif args["what"] == "sweep":
         subprocess.run(cmd, check=True, capture_output=True)
         wall = time.perf_counter() - t0
     cpu = resource.getrusage(resource.RUSAGE_CHILDREN)
-    print(json.dumps({"value": (cpu.ru_utime + cpu.ru_stime) / n,
-                      "unit": f"CPU-s per run ({wall:.1f} s wall for {n} runs)"}))
+    print(json.dumps({"value": (cpu.ru_utime + cpu.ru_stime) / n, "unit": "CPU-s per run",
+                      "note": f"{wall:.1f} s wall for {n} runs"}))
 else:
     taichi_shrink.init(threads=1)
     p = Params(L=args["L"], seed=args["seed"], delta=args["delta"], until=0.05, elastic_speedup=10)
@@ -171,7 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                     res = _child(trees[name], dict(job, seed=seed))
                     values[name].append(res["value"])
                     unit = res["unit"]
-                    print(f"round {r + 1}: {name:4s} {res['value']:.1f} {unit}", flush=True)
+                    note = f" ({res['note']})" if "note" in res else ""
+                    print(f"round {r + 1}: {name:4s} {res['value']:.1f} {unit}{note}", flush=True)
             med = {k: statistics.median(v) for k, v in values.items()}
             label = {"base": args.base, "new": args.new or "working tree"}
             for k in ("base", "new"):

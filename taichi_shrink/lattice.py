@@ -12,6 +12,7 @@ numbered in the order of their seeds, beams are sorted by (i, j) with i < j.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -157,8 +158,72 @@ def polygon_geometry(verts: np.ndarray) -> tuple[float, np.ndarray, float]:
     return float(area), np.array([cx, cy]) + o, float(j_centroid)
 
 
+def _polygon_geometry_rows(here: np.ndarray, succ: np.ndarray, count: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`polygon_geometry` of many polygons at once: rows (n, w, 2) of their
+    vertices and of each vertex's successor, zero beyond each ``count`` (see
+    :func:`_padded`); the same operations in the same order, so the same numbers."""
+    valid = (np.arange(here.shape[1])[None, :] < count[:, None])[..., None]
+    o = _sum_columns(here) / count[:, None]
+    r = np.where(valid, here - o[:, None, :], 0.0)
+    rn = np.where(valid, succ - o[:, None, :], 0.0)
+    x, y, xn, yn = r[..., 0], r[..., 1], rn[..., 0], rn[..., 1]
+    cross = x * yn - xn * y
+    area = _sum_columns(cross) / 2.0
+    cx = _sum_columns((x + xn) * cross) / (6.0 * area)
+    cy = _sum_columns((y + yn) * cross) / (6.0 * area)
+    ixx = _sum_columns((y * y + y * yn + yn * yn) * cross) / 12.0
+    iyy = _sum_columns((x * x + x * xn + xn * xn) * cross) / 12.0
+    j_origin = ixx + iyy
+    j_centroid = j_origin - area * (cx * cx + cy * cy)
+    return area, np.stack([cx, cy], axis=1) + o, j_centroid
+
+
+def _orientation(pv: np.ndarray) -> float:
+    """Twice the signed area of polygon ``pv`` (k, 2) about its vertex mean: > 0 when
+    counter-clockwise."""
+    sx, sy = (pv - pv.mean(0)).T
+    return float((sx * np.roll(sy, -1) - np.roll(sx, -1) * sy).sum())
+
+
+def _padded(flat: np.ndarray, start: np.ndarray, count: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows (n, width, 2) of the polygons' vertices ``flat[start[k]:start[k] + count[k]]``,
+    zero beyond each count, and the rows (n, width, 2) of each vertex's successor around
+    its polygon (zero beyond the count)."""
+    n = len(count)
+    row = np.repeat(np.arange(n), count)
+    col = np.arange(len(row)) - np.repeat(np.cumsum(count) - count, count)
+    src = np.repeat(start, count) + col
+    here = np.zeros((n, width, 2))
+    succ = np.zeros((n, width, 2))
+    here[row, col] = flat[src]
+    succ[row, col] = flat[src - col + (col + 1) % np.repeat(count, count)]
+    return here, succ
+
+
+def _sum_columns(a: np.ndarray) -> np.ndarray:
+    """Sum over axis 1 from the first column to the last, in that order: the order of
+    ``numpy.sum`` over a polygon's vertices (fewer than 8: below its pairwise blocks), so
+    that the per-row sums equal the per-polygon ones bit for bit."""
+    out = a[:, 0].copy()
+    for k in range(1, a.shape[1]):
+        out = out + a[:, k]
+    return out
+
+
+#: polygons with fewer vertices are handled in rows of this width (numpy sums them in
+#: order); the rare larger ones polygon by polygon
+_ROW = 8
+
+
 def voronoi_lattice(seeds: np.ndarray, L: int, edge_tol: float = 1e-9) -> Lattice:
-    """Voronoi tessellation of ``seeds`` clipped exactly to [0, L]^2, with its beams."""
+    """Voronoi tessellation of ``seeds`` clipped exactly to [0, L]^2, with its beams.
+
+    Each cell's vertices are scipy's, with repeated ones (within ``edge_tol``, from
+    cocircular seeds) dropped, ordered counter-clockwise; its area, centroid and polar
+    second moment are :func:`polygon_geometry`'s, computed for all cells at once (the same
+    numbers, bit for bit: tests/test_mechanics.py).
+    """
     seeds = np.asarray(seeds, dtype=float)
     n = len(seeds)
     x, y = seeds.T
@@ -172,30 +237,61 @@ def voronoi_lattice(seeds: np.ndarray, L: int, edge_tol: float = 1e-9) -> Lattic
         vv[np.abs(vv[:, col]) < snap, col] = 0.0
         vv[np.abs(vv[:, col] - L) < snap, col] = float(L)
 
-    offsets = np.zeros(n + 1, dtype=np.int64)
-    verts_list, area, cen, jarea = [], np.empty(n), np.empty((n, 2)), np.empty(n)
+    regions = [vor.regions[r] for r in vor.point_region[:n]]
+    count = np.array([len(r) for r in regions], dtype=np.int64)
+    index = np.fromiter(itertools.chain.from_iterable(regions), dtype=np.int64, count=int(count.sum()))
+    start = np.cumsum(count) - count
+    unbounded = np.zeros(n, dtype=bool)
+    np.logical_or.at(unbounded, np.repeat(np.arange(n), count), index < 0)
+    bad = unbounded | (count < 3)
+    if bad.any():
+        raise ParameterError(f"Voronoi cell of seed {int(np.argmax(bad))} is unbounded or degenerate; "
+                             f"check the seeds")
+    pv = vv[index]
+    # drop repeated vertices (cocircular seeds, e.g. a = 0): a vertex as close as edge_tol
+    # to the one before it, then a last vertex as close to the first
+    first = np.zeros(len(pv), dtype=bool)
+    first[start] = True
+    step = pv - np.roll(pv, 1, axis=0)
+    keep = first | ~(np.hypot(step[:, 0], step[:, 1]) <= edge_tol)
+    owner = np.repeat(np.arange(n), count)
+    pv, owner = pv[keep], owner[keep]
+    count = np.bincount(owner, minlength=n)
+    start = np.cumsum(count) - count
+    last = start + count - 1
+    gap = pv[start] - pv[last]
+    drop = (count > 3) & (np.hypot(gap[:, 0], gap[:, 1]) <= edge_tol)
+    keep = np.ones(len(pv), dtype=bool)
+    keep[last[drop]] = False
+    pv = pv[keep]
+    count = count - drop
+    start = np.cumsum(count) - count
+
+    # counter-clockwise: reverse the cells of negative orientation
+    rows = np.flatnonzero(count < _ROW)
+    big = np.flatnonzero(count >= _ROW)
+    here, succ = _padded(pv, start[rows], count[rows], _ROW - 1)
+    mean = _sum_columns(here) / count[rows, None]
+    valid = np.arange(_ROW - 1)[None, :] < count[rows, None]
+    s = np.where(valid[..., None], here - mean[:, None, :], 0.0)
+    sn = np.where(valid[..., None], succ - mean[:, None, :], 0.0)
+    turn = np.zeros(n)
+    turn[rows] = _sum_columns(s[..., 0] * sn[..., 1] - sn[..., 0] * s[..., 1])
+    for k in big:
+        turn[k] = _orientation(pv[start[k]:start[k] + count[k]])
+    owner = np.repeat(np.arange(n), count)
+    pos = np.arange(len(pv)) - start[owner]
+    pv = pv[start[owner] + np.where(turn[owner] < 0, count[owner] - 1 - pos, pos)]
+
+    offsets = np.concatenate([[0], np.cumsum(count)]).astype(np.int64)
+    area, cen, jarea = np.empty(n), np.empty((n, 2)), np.empty(n)
+    area[rows], cen[rows], jarea[rows] = _polygon_geometry_rows(*_padded(pv, start[rows], count[rows], _ROW - 1),
+                                                                count[rows])
+    for k in big:
+        area[k], cen[k], jarea[k] = polygon_geometry(pv[start[k]:start[k] + count[k]])
+    on_side = np.any((pv == 0.0) | (pv == float(L)), axis=1)
     boundary = np.zeros(n, dtype=bool)
-    for k in range(n):
-        region = vor.regions[vor.point_region[k]]
-        if -1 in region or len(region) < 3:
-            raise ParameterError(f"Voronoi cell of seed {k} is unbounded or degenerate; check the seeds")
-        pv = vv[region]
-        # drop repeated vertices (cocircular seeds, e.g. a = 0)
-        keep = np.ones(len(pv), dtype=bool)
-        for m in range(len(pv)):
-            if np.hypot(*(pv[m] - pv[m - 1])) <= edge_tol and m > 0:
-                keep[m] = False
-        pv = pv[keep]
-        if len(pv) > 3 and np.hypot(*(pv[0] - pv[-1])) <= edge_tol:
-            pv = pv[:-1]
-        sx, sy = (pv - pv.mean(0)).T
-        if (sx * np.roll(sy, -1) - np.roll(sx, -1) * sy).sum() < 0:
-            pv = pv[::-1]
-        a_k, c_k, j_k = polygon_geometry(pv)
-        area[k], cen[k], jarea[k] = a_k, c_k, j_k
-        boundary[k] = bool(np.any((pv == 0.0) | (pv == float(L))))
-        verts_list.append(pv)
-        offsets[k + 1] = offsets[k] + len(pv)
+    np.logical_or.at(boundary, owner, on_side)
 
     rp = vor.ridge_points
     rv = np.asarray(vor.ridge_vertices)
@@ -209,7 +305,7 @@ def voronoi_lattice(seeds: np.ndarray, L: int, edge_tol: float = 1e-9) -> Lattic
     order = np.lexsort((bj, bi))
     return Lattice(
         L=int(L), seeds=seeds, polygon_vert_offset=offsets,
-        polygon_verts=np.concatenate(verts_list), polygon_area=area, polygon_centroid=cen,
+        polygon_verts=pv, polygon_area=area, polygon_centroid=cen,
         polygon_inertia_area=jarea, polygon_radius=np.sqrt(area / math.pi),
         polygon_boundary=boundary, beam_i=bi[order].astype(np.int32),
         beam_j=bj[order].astype(np.int32), beam_edge=edge[order])

@@ -138,6 +138,56 @@ def test_lattice_areas_sum_to_sample_area():
         assert abs(j - lat.polygon_inertia_area[k]) <= 1e-12
 
 
+def cells_one_by_one(seeds, L, edge_tol=1e-9):
+    """The cells of voronoi_lattice built polygon by polygon, as the first version of
+    the package did: scipy's region of each seed, repeated vertices dropped, turned
+    counter-clockwise, then polygon_geometry of each."""
+    from scipy.spatial import Voronoi
+    x, y = seeds.T
+    mirrors = [np.stack([-x, y], 1), np.stack([2 * L - x, y], 1), np.stack([x, -y], 1), np.stack([x, 2 * L - y], 1)]
+    vor = Voronoi(np.concatenate([seeds, *mirrors]))
+    vv = vor.vertices.copy()
+    for col in (0, 1):
+        vv[np.abs(vv[:, col]) < 1e-9 * L, col] = 0.0
+        vv[np.abs(vv[:, col] - L) < 1e-9 * L, col] = float(L)
+    cells = []
+    for k in range(len(seeds)):
+        pv = vv[vor.regions[vor.point_region[k]]]
+        keep = np.ones(len(pv), dtype=bool)
+        for m in range(1, len(pv)):
+            if np.hypot(*(pv[m] - pv[m - 1])) <= edge_tol:
+                keep[m] = False
+        pv = pv[keep]
+        if len(pv) > 3 and np.hypot(*(pv[0] - pv[-1])) <= edge_tol:
+            pv = pv[:-1]
+        sx, sy = (pv - pv.mean(0)).T
+        if (sx * np.roll(sy, -1) - np.roll(sx, -1) * sy).sum() < 0:
+            pv = pv[::-1]
+        cells.append((pv, *polygon_geometry(pv), bool(np.any((pv == 0.0) | (pv == float(L))))))
+    return cells
+
+
+@pytest.mark.parametrize("L, a, seed", [(30, 0.8, 1), (24, 1.0, 7), (12, 0.0, 0), (9, 0.3, 4)])
+def test_lattice_cells_all_at_once_equal_the_cells_one_by_one(L, a, seed):
+    """voronoi_lattice computes every cell's vertices, orientation and geometry at once;
+    the numbers are those of the cell-by-cell construction, bit for bit (a = 0 has the
+    repeated vertices of cocircular seeds, a = 1 cells of 8 vertices and more)."""
+    seeds = random_seeds(L, a, seed_streams(seed)[0])
+    lat = voronoi_lattice(seeds, L)
+    cells = cells_one_by_one(seeds, L)
+    counts = np.diff(lat.polygon_vert_offset)
+    assert np.array_equal(counts, [len(c[0]) for c in cells])
+    assert np.array_equal(lat.polygon_verts, np.concatenate([c[0] for c in cells]))
+    assert np.array_equal(lat.polygon_area, [c[1] for c in cells])
+    assert np.array_equal(lat.polygon_centroid, np.array([c[2] for c in cells]))
+    assert np.array_equal(lat.polygon_inertia_area, [c[3] for c in cells])
+    assert np.array_equal(lat.polygon_boundary, [c[4] for c in cells])
+    if a == 0.0:
+        assert np.all(counts == 4)                 # the repeated corner vertices are gone
+    if a == 1.0:
+        assert counts.max() >= 8
+
+
 @pytest.mark.parametrize("L", [3, 7])
 def test_square_lattice_at_a_zero(L):
     lat = square_lattice(L)
