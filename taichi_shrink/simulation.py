@@ -143,9 +143,8 @@ class Simulation:
         m = self.model
         a, b = m.polygon_offset[s], m.polygon_offset[s + 1]
         c, d = m.beam_offset[s], m.beam_offset[s + 1]
-        q = self.engine.get_q(0)[a:b]
-        eps_b, theta = self.engine.measure(self.strain)
-        broken_at, _ = self.engine.broken()
+        q, eps_b, theta, broken_at = self.engine.sample(self.strain)
+        q = q[a:b]
         broken = np.isfinite(broken_at[c:d])
         bs = np.where(broken, np.nan, eps_b[c:d])
         return SimpleNamespace(strain=self.strain, step=self.n, displacement=q[:, :2].copy(),

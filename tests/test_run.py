@@ -133,6 +133,34 @@ def test_an_engine_reloaded_with_another_layer_runs_it_as_a_new_one_would(ti_f64
     assert not a.engine.fits(counts, second.dt, second.integrator, second.tension_only, second.contacts)
 
 
+def test_the_sampled_state_is_the_reference_kinematics(ti_f64):
+    """What observers (movie frames) and snapshots get, for the second sample of a batch:
+    the positions, and per beam eps_b = (ell - l) / l and max |Theta| of the numpy
+    reference at the current positions, NaN for the broken beams."""
+    import reference as ref
+    from taichi_shrink.simulation import Simulation
+    ps = [Params(L=10, until=0.03, strain_rate=2.0, delta=0.3, seed=s) for s in (4, 5)]
+    sim = Simulation(ps)
+    sim.run(until=0.025)
+    st = sim.sample_state(1)
+    m, spec = sim.model, sim.specs[1]
+    a, b = m.polygon_offset[1], m.polygon_offset[2]
+    c, d = m.beam_offset[1], m.beam_offset[2]
+    q = sim.engine.get_q(0)[a:b]
+    np.testing.assert_array_equal(st.displacement, q[:, :2])
+    np.testing.assert_array_equal(st.rotation, q[:, 2])
+    broken = np.isfinite(sim.engine.broken()[0][c:d])
+    assert 0 < broken.sum() < len(broken)
+    np.testing.assert_array_equal(st.broken, broken)
+    assert st.broken_fraction == broken.mean() and st.strain == sim.strain
+    k = ref.beam_kinematics(ref.RefLayer.from_lattice(spec.lattice, ps[1], spec.eps_th, spec.theta_th), q, sim.strain)
+    eps_b = (k["ell"] - k["l"]) / k["l"]
+    theta = np.maximum(np.abs(k["theta_i"]), np.abs(k["theta_j"]))
+    assert np.all(np.isnan(st.beam_strain[broken])) and np.all(np.isnan(st.beam_theta[broken]))
+    np.testing.assert_allclose(st.beam_strain[~broken], eps_b[~broken], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(st.beam_theta[~broken], theta[~broken], rtol=1e-12, atol=1e-15)
+
+
 def test_batch_equals_each_sample_alone(ti_f64):
     ps = [Params(**SMALL, delta=d, seed=s) for d, s in ((0.0, 1), (0.5, 2), (0.9, 3))]
     batch = simulate_batch(ps, serial=True)

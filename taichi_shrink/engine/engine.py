@@ -607,20 +607,34 @@ class Engine:
                     self.sample_bad[self.polygon_sample[p]] = 1
 
     @ti.kernel
-    def _measure(self, eps: ti.f64):
+    def _sample(self, eps: ti.f64, q: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                eps_b: ti.types.ndarray(dtype=ti.f64, ndim=1), theta: ti.types.ndarray(dtype=ti.f64, ndim=1),
+                broken_at: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        # serial loops: the team threads are asleep between launches, and waking them
+        # costs more than these ~0.5 ms of work
+        ti.loop_config(serialize=True)
+        for p in range(self.size[0]):
+            for c in ti.static(range(3)):
+                q[p, c] = ti.cast(self.q[0][p][c], ti.f64)
+        ti.loop_config(serialize=True)
         for b in range(self.size[1]):
             i, j = self.beam_i[b], self.beam_j[b]
             _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
                                                     self.beam_l0[b], eps)
-            self.beam_eps_b[b] = (ell - l) / l
-            self.beam_theta[b] = ti.max(ti.abs(th_i), ti.abs(th_j))
+            eps_b[b] = ti.cast((ell - l) / l, ti.f64)
+            theta[b] = ti.cast(ti.max(ti.abs(th_i), ti.abs(th_j)), ti.f64)
+            broken_at[b] = self.beam_broken_at[b]
 
     # ================================================================ host side
-    def measure(self, eps: float) -> tuple[np.ndarray, np.ndarray]:
-        """(eps_b, max |Theta|) of every beam at the current state [-, rad]."""
-        self._measure(eps)
-        B = self.model.n_beams
-        return self.beam_eps_b.to_numpy()[:B].astype(np.float64), self.beam_theta.to_numpy()[:B].astype(np.float64)
+    def sample(self, eps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The state at imposed strain ``eps``, in one launch: q[0] (N, 3) = (u_x, u_y [cm],
+        phi [rad]), and per beam eps_b, max(|Theta^i|, |Theta^j|) [rad] at the current
+        positions and broken_at (NaN while intact), all f64."""
+        N, B = self.n_polygons, self.n_beams
+        q = np.empty((N, 3))
+        beams = np.empty((3, max(B, 1)))
+        self._sample(eps, q, beams[0], beams[1], beams[2])
+        return q, beams[0, :B], beams[1, :B], beams[2, :B]
 
     def get_q(self, k: int = 0) -> np.ndarray:
         """(N, 3) array of the k-th scaled derivative (k = 0: u_x, u_y, phi)."""
