@@ -17,6 +17,8 @@ timing, BASE and NEW alternating.
   seed per round, as in a sweep, where every run has a seed of its own (a revision whose
   kernels depend on the seed's beam count compiles them for each; Taichi's offline cache
   keeps what it compiled, so pick seeds not run before to see that).
+- ``render``: the median time of 40 strain frames of an L = 80 layer with a made-up crack
+  network (``benchmarks/bench_render.py``'s states), 1024 x 1024 pixels, 2 threads.
 - ``sweep``: a sweep of the paper's protocol, ``taichi-shrink sweep --L 80 --delta 0,0.6
   --samples S --batch 1 --elastic-speedup 10 --until 0.05`` (two workers of one thread,
   S runs each); the CPU time of the sweep and its workers per run, and the wall time.
@@ -100,6 +102,21 @@ elif args["what"] == "movie":
         sim.run(observers=[live])
         wall = time.perf_counter() - t0
     print(json.dumps({"value": wall, "unit": "s per run with a movie"}))
+elif args["what"] == "render":
+    sys.path.insert(0, "benchmarks")
+    from bench_render import crack_state
+    from taichi_shrink.lattice import build_lattice
+    from taichi_shrink.viz.frames import FrameRenderer
+    taichi_shrink.init(threads=2)
+    lat = build_lattice(Params(L=args["L"], a=0.8, seed=1))
+    renderer = FrameRenderer(lat, 0.03)
+    t = []
+    for k in range(42):
+        state = crack_state(lat, np.random.default_rng(k % 6))
+        t0 = time.perf_counter()
+        renderer.render("strain", **state)
+        t.append(time.perf_counter() - t0)
+    print(json.dumps({"value": 1e3 * float(np.median(t[2:])), "unit": "ms per strain frame"}))
 elif args["what"] == "sweep":
     import subprocess, tempfile
     n = 2 * args["samples"]
@@ -142,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("base")
     ap.add_argument("new", nargs="?", help="default: the working tree")
-    ap.add_argument("--what", choices=("late-step", "run", "movie", "sweep"), default="late-step")
+    ap.add_argument("--what", choices=("late-step", "run", "movie", "sweep", "render"), default="late-step")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1, help="late-step: team threads")
     ap.add_argument("--delta", type=float, default=0.6)
