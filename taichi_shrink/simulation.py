@@ -216,6 +216,8 @@ class Simulation:
         nb_total = max(self.model.n_beams, 1)
 
         def show() -> None:
+            if not progress:
+                return
             el = time.perf_counter() - t_start
             prog.update(task, completed=self.strain, strain=self.strain,
                         broken=self.engine.broken_counts().sum() / nb_total,
@@ -293,7 +295,7 @@ class Simulation:
             self.engine.advance(self.n, n_to - self.n, inc, base)
             self.n = n_to
             self.strain = base + self.n * inc
-            if fast and (self.engine.take_max_criterion() >= p0.elastic_below or self.engine.broken_counts().any()):
+            if fast and (self.engine.take_max_criterion() >= p0.elastic_below or self.engine.total_broken() > 0):
                 # back to the real rate: continue eps linearly from here
                 rs.seg = (self.strain - self.n * per_step, per_step, False)
                 log.debug("elastic stage fast-forwarded up to strain %.6g (step %d)", self.strain, self.n)

@@ -257,6 +257,7 @@ class Engine:
         self.beam_theta.fill(0)
         self.sample_broken.fill(0)
         self.sample_bad.fill(0)
+        self._flagged = False                      # sample_bad holds a flag (bad_samples)
         self.max_criterion[None] = 0
         self.q_corrected.fill(0)
         if self.model.n_beams == 0:
@@ -597,14 +598,29 @@ class Engine:
         return crit
 
     @ti.kernel
-    def check_state(self, max_disp: float):
-        """Flag samples with non-finite or runaway displacements/rotations."""
+    def check_state(self, max_disp: float) -> ti.i32:
+        """Flag samples with non-finite or runaway displacements/rotations; returns the
+        number of polygons found so. A serial loop: it runs between chunks of steps, when
+        the team threads are asleep and waking them costs more than the loop."""
+        bad = 0
+        ti.loop_config(serialize=True)
         for p in range(self.size[0]):
             if self.polygon_free[p]:
                 u = self.q[0][p]
                 d = ti.sqrt(u[0] * u[0] + u[1] * u[1])
                 if not (d <= max_disp) or not (ti.abs(u[2]) <= 1.0):
                     self.sample_bad[self.polygon_sample[p]] = 1
+                    bad += 1
+        return bad
+
+    @ti.kernel
+    def total_broken(self) -> ti.i32:
+        """Broken beams of all samples together."""
+        n = 0
+        ti.loop_config(serialize=True)
+        for s in range(self.sample_broken.shape[0]):
+            n += self.sample_broken[s]
+        return n
 
     @ti.kernel
     def _sample(self, eps: ti.f64, q: ti.types.ndarray(dtype=ti.f64, ndim=2),
@@ -702,5 +718,8 @@ class Engine:
         return self.sample_broken.to_numpy().astype(np.int64)
 
     def bad_samples(self, max_disp: float) -> np.ndarray:
-        self.check_state(max_disp)
+        """Samples flagged by :meth:`check_state` (ever, in this run)."""
+        if self.check_state(max_disp) == 0 and not self._flagged:
+            return np.zeros(0, np.int64)
+        self._flagged = True
         return np.nonzero(self.sample_bad.to_numpy())[0]
