@@ -17,6 +17,7 @@ timing, BASE and NEW alternating.
   seed per round, as in a sweep, where every run has a seed of its own (a revision whose
   kernels depend on the seed's beam count compiles them for each; Taichi's offline cache
   keeps what it compiled, so pick seeds not run before to see that).
+- ``lattice``: the median time of ``build_lattice`` for five seeds from ``--seed`` at ``--L``.
 - ``render``: the median time of 40 strain frames of an L = 80 layer with a made-up crack
   network (``benchmarks/bench_render.py``'s states), 1024 x 1024 pixels, 2 threads.
 - ``sweep``: a sweep of the paper's protocol, ``taichi-shrink sweep --L 80 --delta 0,0.6
@@ -102,6 +103,15 @@ elif args["what"] == "movie":
         sim.run(observers=[live])
         wall = time.perf_counter() - t0
     print(json.dumps({"value": wall, "unit": "s per run with a movie"}))
+elif args["what"] == "lattice":
+    from taichi_shrink.lattice import build_lattice
+    build_lattice(Params(L=8, seed=0))                  # imports and first calls
+    t = []
+    for k in range(5):
+        t0 = time.perf_counter()
+        build_lattice(Params(L=args["L"], seed=args["seed"] + k))
+        t.append(time.perf_counter() - t0)
+    print(json.dumps({"value": 1e3 * float(np.median(t)), "unit": f"ms per L = {args['L']} lattice"}))
 elif args["what"] == "render":
     sys.path.insert(0, "benchmarks")
     from bench_render import crack_state
@@ -159,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("base")
     ap.add_argument("new", nargs="?", help="default: the working tree")
-    ap.add_argument("--what", choices=("late-step", "run", "movie", "sweep", "render"), default="late-step")
+    ap.add_argument("--what", choices=("late-step", "run", "movie", "sweep", "render", "lattice"), default="late-step")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1, help="late-step: team threads")
     ap.add_argument("--delta", type=float, default=0.6)
