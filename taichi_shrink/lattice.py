@@ -158,15 +158,34 @@ def polygon_geometry(verts: np.ndarray) -> tuple[float, np.ndarray, float]:
     return float(area), np.array([cx, cy]) + o, float(j_centroid)
 
 
-def _polygon_geometry_rows(here: np.ndarray, succ: np.ndarray, count: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`polygon_geometry` of many polygons at once: rows (n, w, 2) of their
-    vertices and of each vertex's successor, zero beyond each ``count`` (see
-    :func:`_padded`); the same operations in the same order, so the same numbers."""
+def _centred_rows(here: np.ndarray, succ: np.ndarray, count: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows of polygons (see :func:`_padded`) about each polygon's vertex mean: the means
+    (n, 2) and the rows of the vertices and of their successors minus the mean, zero
+    beyond each ``count``."""
     valid = (np.arange(here.shape[1])[None, :] < count[:, None])[..., None]
     o = _sum_columns(here) / count[:, None]
-    r = np.where(valid, here - o[:, None, :], 0.0)
-    rn = np.where(valid, succ - o[:, None, :], 0.0)
+    return o, np.where(valid, here - o[:, None, :], 0.0), np.where(valid, succ - o[:, None, :], 0.0)
+
+
+def _orientation(pv: np.ndarray) -> float:
+    """Twice the signed area of polygon ``pv`` (k, 2) about its vertex mean: > 0 when
+    counter-clockwise."""
+    sx, sy = (pv - pv.mean(0)).T
+    return float((sx * np.roll(sy, -1) - np.roll(sx, -1) * sy).sum())
+
+
+def _orientation_rows(here: np.ndarray, succ: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """:func:`_orientation` of many polygons at once (rows as in :func:`_padded`)."""
+    _, r, rn = _centred_rows(here, succ, count)
+    return _sum_columns(r[..., 0] * rn[..., 1] - rn[..., 0] * r[..., 1])
+
+
+def _polygon_geometry_rows(here: np.ndarray, succ: np.ndarray, count: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`polygon_geometry` of many polygons at once (rows as in :func:`_padded`): the
+    same operations in the same order, so the same numbers."""
+    o, r, rn = _centred_rows(here, succ, count)
     x, y, xn, yn = r[..., 0], r[..., 1], rn[..., 0], rn[..., 1]
     cross = x * yn - xn * y
     area = _sum_columns(cross) / 2.0
@@ -177,13 +196,6 @@ def _polygon_geometry_rows(here: np.ndarray, succ: np.ndarray, count: np.ndarray
     j_origin = ixx + iyy
     j_centroid = j_origin - area * (cx * cx + cy * cy)
     return area, np.stack([cx, cy], axis=1) + o, j_centroid
-
-
-def _orientation(pv: np.ndarray) -> float:
-    """Twice the signed area of polygon ``pv`` (k, 2) about its vertex mean: > 0 when
-    counter-clockwise."""
-    sx, sy = (pv - pv.mean(0)).T
-    return float((sx * np.roll(sy, -1) - np.roll(sx, -1) * sy).sum())
 
 
 def _padded(flat: np.ndarray, start: np.ndarray, count: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -270,13 +282,8 @@ def voronoi_lattice(seeds: np.ndarray, L: int, edge_tol: float = 1e-9) -> Lattic
     # counter-clockwise: reverse the cells of negative orientation
     rows = np.flatnonzero(count < _ROW)
     big = np.flatnonzero(count >= _ROW)
-    here, succ = _padded(pv, start[rows], count[rows], _ROW - 1)
-    mean = _sum_columns(here) / count[rows, None]
-    valid = np.arange(_ROW - 1)[None, :] < count[rows, None]
-    s = np.where(valid[..., None], here - mean[:, None, :], 0.0)
-    sn = np.where(valid[..., None], succ - mean[:, None, :], 0.0)
     turn = np.zeros(n)
-    turn[rows] = _sum_columns(s[..., 0] * sn[..., 1] - sn[..., 0] * s[..., 1])
+    turn[rows] = _orientation_rows(*_padded(pv, start[rows], count[rows], _ROW - 1), count[rows])
     for k in big:
         turn[k] = _orientation(pv[start[k]:start[k] + count[k]])
     owner = np.repeat(np.arange(n), count)
