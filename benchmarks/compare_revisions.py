@@ -2,7 +2,7 @@
 ratio is what an optimisation gained (this host's speed drifts by tens of per cent within
 minutes, so only interleaved timings compare).
 
-    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|run|movie] [--rounds 3]
+    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|run|movie|sweep|render|lattice] [--rounds 3]
 
 BASE and NEW are git revisions (NEW: the working tree when omitted); each is checked out
 into a temporary worktree and imported from there (``PYTHONPATH``), one child process per
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="late-step: team threads")
     ap.add_argument("--delta", type=float, default=0.6)
     ap.add_argument("--late", type=float, default=0.045, help="late-step: strain of the state")
-    ap.add_argument("--L", type=int, default=80, help="run, movie: lattice size")
+    ap.add_argument("--L", type=int, default=80, help="run, movie, sweep, lattice, render: lattice size")
     ap.add_argument("--seed", type=int, default=0, help="run, sweep: the first round's seed")
     ap.add_argument("--samples", type=int, default=3, help="sweep: samples per delta")
     args = ap.parse_args(argv)
