@@ -78,6 +78,12 @@ GROW = 0.3
 #: ``t // _SPREAD`` at ``t % _SPREAD == 0``: one band per block, the other iterations idle
 #: (~1 ns each). Which thread draws which band never changes a pixel.
 _SPREAD = 512
+#: below this many vertices + segments, the per-frame preparation kernels (moving the
+#: polygons, their edges, placing the segments, binning) run their loops on one thread:
+#: each parallel loop costs a launch of the thread pool (~0.1 ms here, more when its
+#: threads have gone to sleep, as they have between the simulation's chunks of steps),
+#: more than the loop's own work at these sizes (an L = 80 layer: ~80,000)
+SERIAL_BELOW = 200_000
 
 
 def pack_rgb(rgb: np.ndarray) -> np.ndarray:
@@ -150,6 +156,8 @@ class Rasterizer:
         #: capacity of the band lists: ~3 bands per primitive (one primitive spans
         #: 1 + its height / BAND_ROWS bands); beyond it a frame is drawn with "atomic"
         self.band_capacity = 3 * (self.n_polygons + self.max_segments) + self.n_bands
+        #: the preparation kernels' loops run serially (see SERIAL_BELOW)
+        self.serial_prep = self.n_verts + self.max_segments < SERIAL_BELOW
 
         fb = ti.FieldsBuilder()
         #: (N+1,) i32, CSR offsets into the vertex arrays
@@ -420,11 +428,13 @@ class Rasterizer:
     @ti.kernel
     def _move_polygons(self, offset: ti.types.ndarray(dtype=ti.f32, ndim=2),
                        angle: ti.types.ndarray(dtype=ti.f32, ndim=1)):
+        ti.loop_config(serialize=self.serial_prep)
         for p in range(self.n_polygons):
             a = angle[p]
             h = ti.sin(ti.f32(0.5) * a)
             # cos(a) - 1 as -2 sin^2(a/2): exactly 0 for a = 0, accurate for small angles
             self.polygon_pose[p] = ti.Vector([offset[p, 0], offset[p, 1], ti.f32(-2.0) * h * h, ti.sin(a)])
+        ti.loop_config(serialize=self.serial_prep)
         for k in range(self.n_verts):
             self.vert_pos[k] = self._moved(self.vert_home[k], self.vert_polygon[k])
 
@@ -433,6 +443,7 @@ class Rasterizer:
                         radius: ti.types.ndarray(dtype=ti.f32, ndim=1),
                         colors: ti.types.ndarray(dtype=ti.i32, ndim=1)):
         half = ti.f32(0.5)
+        ti.loop_config(serialize=self.serial_prep)
         for s in range(n):
             t = templates[s]
             e = self.anchored_ends[t]
@@ -455,6 +466,7 @@ class Rasterizer:
 
     @ti.kernel
     def _prepare_polygons(self, colors: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        ti.loop_config(serialize=self.serial_prep)
         for k in range(self.n_verts):
             a = self.vert_pos[k]
             b = self.vert_pos[self.vert_next[k]]
@@ -467,6 +479,7 @@ class Rasterizer:
             if b.y - a.y > ti.f32(1e-6):
                 dxdy = (b.x - a.x) / (b.y - a.y)
             self.edge_dxdy[k] = dxdy
+        ti.loop_config(serialize=self.serial_prep)
         for p in range(self.n_polygons):
             o0 = self.polygon_offset[p]
             ymin = self.vert_pos[o0].y
@@ -663,13 +676,16 @@ class Rasterizer:
         """Counting sort of the primitives into bands; returns the lists' total length
         (the lists are filled only when it fits the capacity)."""
         band = ti.static(BAND_ROWS)
+        ti.loop_config(serialize=self.serial_prep)
         for b in range(self.n_bands):
             self.band_count[b] = 0
+        ti.loop_config(serialize=self.serial_prep)
         for p in range(n_poly):
             y_lo, y_hi = self._polygon_rows(p)
             if y_lo <= y_hi:
                 for b in range(y_lo // band, y_hi // band + 1):
                     ti.atomic_add(self.band_count[b], 1)
+        ti.loop_config(serialize=self.serial_prep)
         for s in range(n_seg):
             y_lo, y_hi = self._segment_rows(s)
             if y_lo <= y_hi:
@@ -682,6 +698,7 @@ class Rasterizer:
             self.band_offset[b + 1] = self.band_offset[b] + self.band_count[b]
             self.band_count[b] = 0
         self.band_total[None] = self.band_offset[self.n_bands]
+        ti.loop_config(serialize=self.serial_prep)
         for p in range(n_poly):
             if self.band_total[None] <= self.band_capacity:
                 y_lo, y_hi = self._polygon_rows(p)
@@ -689,6 +706,7 @@ class Rasterizer:
                     for b in range(y_lo // band, y_hi // band + 1):
                         slot = ti.atomic_add(self.band_count[b], 1)
                         self.band_items[self.band_offset[b] + slot] = p
+        ti.loop_config(serialize=self.serial_prep)
         for s in range(n_seg):
             if self.band_total[None] <= self.band_capacity:
                 y_lo, y_hi = self._segment_rows(s)
