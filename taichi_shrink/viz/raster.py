@@ -57,7 +57,7 @@ import taichi as ti
 
 from ..errors import ParameterError
 
-__all__ = ["Rasterizer", "pack_rgb", "unpack_rgb", "MAX_SEGMENTS", "BAND_ROWS", "GROW"]
+__all__ = ["Rasterizer", "pack_rgb", "unpack_rgb", "MAX_SEGMENTS", "BAND_ROWS", "GROW", "SERIAL_BELOW"]
 
 log = logging.getLogger(__name__)
 
