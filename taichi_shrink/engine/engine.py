@@ -152,7 +152,7 @@ class Engine:
         self.team_bounds = ti.field(ti.i32, (2, TEAM_MAX + 1))
         #: (2,) i32, the number of polygons and of beams: the kernels' loop bounds
         self.size = ti.field(ti.i32, 2)
-        self._shape = (N, Bc, capacity(V), S)
+        self._shape = self._shape_of((N, B, V, S))
         # on the CPU a parallel loop costs ~0.1 ms to launch here, and a sleeping thread
         # ~1 ms to wake: the team kernel pays that once per chunk of steps, at every size
         # (L = 20 to 320, benchmarks/bench_table.md)
@@ -174,8 +174,7 @@ class Engine:
         its fields)."""
         from ..runtime import current
         on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
-        N, B, V, S = counts
-        return (current() is self._runtime and (N, capacity(B), capacity(V), S) == self._shape
+        return (current() is self._runtime and self._shape_of(counts) == self._shape
                 and float(dt) == self.dt
                 and integrator == self.integrator and bool(tension_only) == self.tension_only
                 and bool(contacts) == self.contacts
@@ -187,6 +186,12 @@ class Engine:
         """(polygons, beams, vertices, samples) of ``model``, for :meth:`fits`."""
         return model.n_polygons, model.n_beams, len(model.polygon_vert_rel), model.n_samples
 
+    @staticmethod
+    def _shape_of(counts: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+        """The field lengths for ``counts``: polygons, beam and vertex capacities, samples."""
+        N, B, V, S = counts
+        return N, capacity(B), capacity(V), S
+
     def load(self, model: Model) -> None:
         """Put ``model`` into this engine's fields, at rest with every beam intact: a layer
         of another seed, of the same shapes (:meth:`fits`), runs on the kernels already
@@ -194,7 +199,7 @@ class Engine:
         sweep worker does between runs). The result is the same, bit for bit, as on a new
         engine."""
         N, B, V, S = self.counts(model)
-        if (N, capacity(B), capacity(V), S) != self._shape:
+        if self._shape_of((N, B, V, S)) != self._shape:
             raise ValueError(f"a model of {N} polygons, {B} beams, {V} vertices and {S} samples does not "
                              f"fit this engine's fields (polygons, beam and vertex capacity, samples: "
                              f"{self._shape})")
@@ -257,7 +262,6 @@ class Engine:
         self.beam_theta.fill(0)
         self.sample_broken.fill(0)
         self.sample_bad.fill(0)
-        self._flagged = False                      # sample_bad holds a flag (bad_samples)
         self.max_criterion[None] = 0
         self.q_corrected.fill(0)
         if self.model.n_beams == 0:
@@ -599,10 +603,9 @@ class Engine:
 
     @ti.kernel
     def check_state(self, max_disp: float) -> ti.i32:
-        """Flag samples with non-finite or runaway displacements/rotations; returns the
-        number of polygons found so. A serial loop: it runs between chunks of steps, when
-        the team threads are asleep and waking them costs more than the loop."""
-        bad = 0
+        """Flag samples with non-finite or runaway displacements/rotations; returns how many
+        samples are flagged (now or before). Serial loops: they run between chunks of
+        steps, when the team threads are asleep and waking them costs more than the loops."""
         ti.loop_config(serialize=True)
         for p in range(self.size[0]):
             if self.polygon_free[p]:
@@ -610,8 +613,11 @@ class Engine:
                 d = ti.sqrt(u[0] * u[0] + u[1] * u[1])
                 if not (d <= max_disp) or not (ti.abs(u[2]) <= 1.0):
                     self.sample_bad[self.polygon_sample[p]] = 1
-                    bad += 1
-        return bad
+        flagged = 0
+        ti.loop_config(serialize=True)
+        for s in range(self.sample_bad.shape[0]):
+            flagged += self.sample_bad[s]
+        return flagged
 
     @ti.kernel
     def total_broken(self) -> ti.i32:
@@ -719,7 +725,6 @@ class Engine:
 
     def bad_samples(self, max_disp: float) -> np.ndarray:
         """Samples flagged by :meth:`check_state` (ever, in this run)."""
-        if self.check_state(max_disp) == 0 and not self._flagged:
+        if self.check_state(max_disp) == 0:
             return np.zeros(0, np.int64)
-        self._flagged = True
         return np.nonzero(self.sample_bad.to_numpy())[0]
