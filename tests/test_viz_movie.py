@@ -15,6 +15,7 @@ from taichi_shrink.errors import OutputPathError, ParameterError
 from taichi_shrink.lattice import build_lattice
 from taichi_shrink.params import Params
 from taichi_shrink.viz.movie import LiveOutput, MovieWriter, snapshot_name, write_png
+from taichi_shrink.viz.yuv import rgb_to_yuv420p, rgb_to_yuv420p_numpy, yuv420p_size
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +83,7 @@ def test_movie_refuses_bad_frames_and_paths(tmp_path):
 
 def test_frames_are_handed_over_in_the_background_and_an_encoder_failure_is_raised(tmp_path):
     """append() queues the frame for the feeding thread and returns; the frames arrive in
-    order (a frame changed by the caller after append(copy=True) is not affected); an
+    order (a frame changed by the caller after append is not affected); an
     ffmpeg that stops mid-way is reported by a later append or by close, as an
     OutputPathError naming the movie, and leaves no file under the final name."""
     path = tmp_path / "q.mp4"
@@ -108,6 +109,49 @@ def test_frames_are_handed_over_in_the_background_and_an_encoder_failure_is_rais
         mw.close()
     assert mw.close() is None
     assert not broken.exists() and not list(tmp_path.glob(".broken*"))
+
+
+def test_yuv420p_planes_are_bt601_limited_range(ti_cpu):
+    """The movie's planes: luma per pixel and chroma per 2 x 2 block within one code of
+    BT.601's real-valued limited-range formulas (Y = 16 + 219 E'y, Cb = 128 + 224 E'pb,
+    ...); the Taichi kernel gives the numpy reference's bytes; odd sizes are refused."""
+    rng = np.random.default_rng(3)
+    f = rng.integers(0, 256, (32, 48, 3), dtype=np.uint8)
+    f[:2, :2] = 0
+    f[:2, 2:4] = 255                                  # black and white blocks
+    ref = rgb_to_yuv420p_numpy(f)
+    assert ref.shape == (yuv420p_size(32, 48),) == (32 * 48 * 3 // 2,)
+    y, cb, cr = ref[:32 * 48].reshape(32, 48), ref[32 * 48:32 * 48 + 16 * 24], ref[32 * 48 + 16 * 24:]
+    rgb = f.astype(float) / 255
+    ey = 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+    assert np.abs(y - (16 + 219 * ey)).max() <= 1.0
+    m = rgb.reshape(16, 2, 24, 2, 3).mean(axis=(1, 3))
+    my = 0.299 * m[..., 0] + 0.587 * m[..., 1] + 0.114 * m[..., 2]
+    assert np.abs(cb - (128 + 224 * (m[..., 2] - my) / 1.772).ravel()).max() <= 1.0
+    assert np.abs(cr - (128 + 224 * (m[..., 0] - my) / 1.402).ravel()).max() <= 1.0
+    assert (y[0, 0], cb[0], cr[0], y[0, 2], cb[1], cr[1]) == (16, 128, 128, 235, 128, 128)
+    assert np.array_equal(rgb_to_yuv420p(f), ref)     # the kernel (the runtime is up)
+    with pytest.raises(ParameterError, match="even"):
+        rgb_to_yuv420p(np.zeros((3, 4, 3), dtype=np.uint8))
+
+
+def test_movie_colours_decode_to_the_frame_colours(tmp_path):
+    """Flat patches of colours like the palette's, and pure red and blue, come back within
+    2.5 codes (measured: at most 2): planes, matrix and range are the ones the decoder
+    reads."""
+    colours = [(30, 60, 160), (255, 230, 60), (230, 40, 110), (20, 20, 20), (250, 250, 250),
+               (0, 0, 255), (255, 0, 0)]
+    f = np.zeros((64, 16 * len(colours), 3), dtype=np.uint8)
+    for k, c in enumerate(colours):
+        f[:, 16 * k:16 * (k + 1)] = c
+    path = tmp_path / "c.mp4"
+    with MovieWriter(path, fps=10) as mw:
+        for _ in range(3):
+            mw.append(f)
+    _, got = decode(path)
+    for k, c in enumerate(colours):
+        patch = got[1][8:-8, 16 * k + 4:16 * (k + 1) - 4].reshape(-1, 3).astype(int)
+        assert np.abs(patch.mean(axis=0) - c).max() <= 2.5, (c, patch.mean(axis=0))
 
 
 def test_png_is_atomic_and_reproducible(tmp_path):

@@ -6,6 +6,7 @@ simulation never imports this package.
 - :mod:`.palette`: the strain palette and the fragment colours (numpy);
 - :mod:`.frames`: :class:`FrameRenderer`, one frame per state in the modes
   ``strain``, ``cracks``, ``fragments``, ``lattice``;
+- :mod:`.yuv`: RGB frames to the yuv420p planes a movie stores;
 - :mod:`.movie`: :class:`MovieWriter`, :func:`write_png` and :class:`LiveOutput`, the
   observer the run loop drives;
 - :mod:`.cli`: ``taichi-shrink render``.

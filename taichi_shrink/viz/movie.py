@@ -1,9 +1,10 @@
 """Frames to files: MP4 movies streamed through ffmpeg, PNG stills, and the live output
 that the run loop drives while the simulation runs.
 
-- :class:`MovieWriter` pipes RGB frames, from a background thread, to ffmpeg
-  (imageio-ffmpeg's bundled binary, at a lower priority than the simulation) as H.264
-  (libx264), yuv420p, ``+faststart``: an MP4 a browser plays. Frames are not kept in
+- :class:`MovieWriter` converts RGB frames to yuv420p planes (:mod:`.yuv`) and pipes them,
+  from a background thread, to ffmpeg (imageio-ffmpeg's bundled binary, at a lower
+  priority than the simulation), which writes H.264 (libx264), yuv420p, ``+faststart``:
+  an MP4 a browser plays. Frames are not kept in
   memory beyond a short queue. The movie is written under a temporary name beside the
   target and renamed when closed, so a file under the final name is always whole.
 - :func:`write_png` writes a still atomically (temporary file + rename).
@@ -30,6 +31,7 @@ import numpy as np
 from ..errors import OutputPathError, ParameterError
 from ..lattice import Lattice
 from ..runfile import check_writable
+from .yuv import rgb_to_yuv420p
 
 __all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUFFIXES"]
 
@@ -67,7 +69,7 @@ def _check_frame(frame: np.ndarray, size: tuple[int, int] | None = None) -> np.n
 
 
 class MovieWriter:
-    """Streams RGB frames into an H.264 MP4.
+    """Streams RGB frames into an H.264 MP4 (BT.601 limited range, tagged as such).
 
     Parameters
     ----------
@@ -84,8 +86,11 @@ class MovieWriter:
         the previous frames; it waits only when this many are already queued. At most
         ``queue_frames + 1`` frames are held in memory (OPTIMISATION.md, entry 29).
 
-    ffmpeg (imageio-ffmpeg's bundled binary, one encoding thread) starts with the first
-    frame, whose size fixes the movie's (width and height must be even for yuv420p). Use
+    Each frame is converted to yuv420p by :func:`~taichi_shrink.viz.yuv.rgb_to_yuv420p`
+    (a Taichi kernel when the runtime is up) and piped as such: half the bytes of RGB, and
+    no conversion in ffmpeg (OPTIMISATION.md, entry 36). ffmpeg (imageio-ffmpeg's bundled
+    binary, one encoding thread) starts with the first frame, whose size fixes the
+    movie's (width and height must be even for yuv420p). Use
     as a context manager or call :meth:`close`. An error of ffmpeg's (it stopped, the disk
     is full) is raised by the next :meth:`append` or by :meth:`close`.
     """
@@ -123,9 +128,10 @@ class MovieWriter:
         os.close(fd)
         self._tmp = Path(tmp)
         cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin",
-               "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{width}x{height}", "-r", f"{self.fps:g}",
+               "-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{width}x{height}", "-r", f"{self.fps:g}",
                "-i", "pipe:0", "-an", "-c:v", "libx264", "-preset", self.preset, "-crf", str(self.crf),
-               "-threads", "1", "-pix_fmt", "yuv420p", "-movflags", "+faststart", "-f", "mp4", str(self._tmp)]
+               "-threads", "1", "-pix_fmt", "yuv420p", "-colorspace", "smpte170m", "-color_range", "tv",
+               "-movflags", "+faststart", "-f", "mp4", str(self._tmp)]
         nice = self.nice
 
         def lower_priority() -> None:       # runs in the child before ffmpeg starts
@@ -158,11 +164,12 @@ class MovieWriter:
             return OutputPathError(f"movie file {str(self.path)!r}: ffmpeg stopped: {self._stderr()}")
         return exc
 
-    def append(self, frame: np.ndarray, *, copy: bool = True) -> None:
-        """Add one (H, W, 3) uint8 frame; every frame must have the first one's size.
+    def append(self, frame: np.ndarray) -> None:
+        """Add one (H, W, 3) uint8 RGB frame; every frame must have the first one's size.
 
-        The frame is written by a background thread; with ``copy=False`` it is queued as
-        it is, and the caller must not change it afterwards.
+        The frame is converted to yuv420p planes here (:func:`~taichi_shrink.viz.yuv.rgb_to_yuv420p`)
+        and the planes are written by a background thread; the caller may reuse the frame
+        at once.
         """
         if self._closed:
             raise ParameterError(f"movie {str(self.path)!r} is already closed")
@@ -171,7 +178,7 @@ class MovieWriter:
             self._start(*f.shape[:2])
         if self._failure is not None:
             self.close()                              # raises the failure, drops the file
-        self._queue.put(f.copy() if copy and f is frame else f)
+        self._queue.put(rgb_to_yuv420p(f))
         self.n_frames += 1
 
     def _stderr(self) -> str:
@@ -406,7 +413,7 @@ class LiveOutput:
                 return
         renderer = self._get_renderer()
         if frame_due:
-            self._writer.append(renderer.render(self.mode, **kw), copy=False)   # a new array
+            self._writer.append(renderer.render(self.mode, **kw))
             # the first frame strictly after this state (a state a hair below a frame's
             # strain counts as that frame)
             k = math.floor((strain + self._slack(strain)) / self.frame_every) + 1

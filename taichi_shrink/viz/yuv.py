@@ -1,0 +1,96 @@
+"""RGB frames to the planar YUV 4:2:0 (``yuv420p``) that H.264 movies store.
+
+The conversion is ITU-R BT.601 in limited ("TV") range, in the 8-bit integer form of
+ITU-R BT.601 / SMPTE 170M, as ffmpeg's own rgb24 -> yuv420p conversion assumes when a
+stream carries no colour tags:
+
+    Y  = 16  + ((  66 R + 129 G +  25 B + 128) >> 8)          per pixel
+    Cb = 128 + (( -38 R -  74 G + 112 B + 128) >> 8)          per 2 x 2 block,
+    Cr = 128 + (( 112 R -  94 G -  18 B + 128) >> 8)          R, G, B its means
+
+(the block's means enter as sums: ``(... + 512) >> 10``). ``>>`` floors, so every value
+lies in 16..235 (Y) and 16..240 (Cb, Cr). The planes are packed one after the other: Y
+(H x W), then Cb and Cr (H/2 x W/2 each), H and W even.
+
+:func:`rgb_to_yuv420p` runs a Taichi kernel when the Taichi runtime is up
+(:func:`taichi_shrink.init`), about 1 ms for a 1024^2 frame on 2 threads, and the numpy
+reference :func:`rgb_to_yuv420p_numpy` otherwise (~10 ms); both give the same bytes.
+Handing ffmpeg these planes instead of RGB halves the bytes piped per frame and saves the
+encoder its own conversion (benchmarks/OPTIMISATION.md, entry 36).
+"""
+
+# no "from __future__ import annotations": Taichi reads kernel annotations as objects
+
+import numpy as np
+import taichi as ti
+
+from .. import runtime
+from ..errors import ParameterError
+
+__all__ = ["rgb_to_yuv420p", "rgb_to_yuv420p_numpy", "yuv420p_size"]
+
+
+def yuv420p_size(height: int, width: int) -> int:
+    """Bytes of one yuv420p frame of height x width pixels (both even)."""
+    return height * width + 2 * (height // 2) * (width // 2)
+
+
+def _check(rgb: np.ndarray) -> np.ndarray:
+    f = np.asarray(rgb)
+    if f.dtype != np.uint8 or f.ndim != 3 or f.shape[2] != 3:
+        raise ParameterError(f"a frame must be an (H, W, 3) uint8 array; got {f.dtype} {f.shape}")
+    if f.shape[0] % 2 or f.shape[1] % 2:
+        raise ParameterError(f"yuv420p needs even width and height; got {f.shape[1]} x {f.shape[0]} pixels")
+    return np.ascontiguousarray(f)
+
+
+def rgb_to_yuv420p_numpy(rgb: np.ndarray) -> np.ndarray:
+    """The (H W 3/2,) uint8 yuv420p planes of an (H, W, 3) uint8 frame (numpy reference)."""
+    f = _check(rgb).astype(np.int32)
+    h, w = f.shape[:2]
+    r, g, b = f[..., 0], f[..., 1], f[..., 2]
+    y = 16 + ((66 * r + 129 * g + 25 * b + 128) >> 8)
+    s = f.reshape(h // 2, 2, w // 2, 2, 3).sum(axis=(1, 3))       # 2 x 2 block sums
+    sr, sg, sb = s[..., 0], s[..., 1], s[..., 2]
+    cb = 128 + ((-38 * sr - 74 * sg + 112 * sb + 512) >> 10)
+    cr = 128 + ((112 * sr - 94 * sg - 18 * sb + 512) >> 10)
+    return np.concatenate([y.ravel(), cb.ravel(), cr.ravel()]).astype(np.uint8)
+
+
+@ti.kernel
+def _yuv420p(rgb: ti.types.ndarray(dtype=ti.u8, ndim=3), out: ti.types.ndarray(dtype=ti.u8, ndim=1)):
+    h = rgb.shape[0]
+    w = rgb.shape[1]
+    hc = h // 2
+    wc = w // 2
+    for cy, cx in ti.ndrange(hc, wc):
+        sr = 0
+        sg = 0
+        sb = 0
+        for dy, dx in ti.static(ti.ndrange(2, 2)):
+            y = 2 * cy + dy
+            x = 2 * cx + dx
+            r = ti.cast(rgb[y, x, 0], ti.i32)
+            g = ti.cast(rgb[y, x, 1], ti.i32)
+            b = ti.cast(rgb[y, x, 2], ti.i32)
+            out[y * w + x] = ti.cast(16 + ((66 * r + 129 * g + 25 * b + 128) >> 8), ti.u8)
+            sr += r
+            sg += g
+            sb += b
+        c = cy * wc + cx
+        out[h * w + c] = ti.cast(128 + ((-38 * sr - 74 * sg + 112 * sb + 512) >> 10), ti.u8)
+        out[h * w + hc * wc + c] = ti.cast(128 + ((112 * sr - 94 * sg - 18 * sb + 512) >> 10), ti.u8)
+
+
+def rgb_to_yuv420p(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The (H W 3/2,) uint8 yuv420p planes of an (H, W, 3) uint8 frame: the Taichi kernel
+    when the runtime is up, else :func:`rgb_to_yuv420p_numpy`. ``out``: a C-contiguous
+    uint8 array of that length to write into (kernel only; a new array otherwise)."""
+    f = _check(rgb)
+    if runtime.current() is None:
+        return rgb_to_yuv420p_numpy(f)
+    n = yuv420p_size(*f.shape[:2])
+    if out is None or out.dtype != np.uint8 or out.shape != (n,) or not out.flags.c_contiguous:
+        out = np.empty(n, dtype=np.uint8)
+    _yuv420p(f, out)
+    return out
