@@ -257,6 +257,31 @@ def test_frames_are_identical_for_identical_inputs(renderer, lattice, eps_th):
         assert np.array_equal(a, b), mode
 
 
+@pytest.mark.parametrize("method", ["bands", "atomic"])
+def test_movie_planes_are_the_frame_in_yuv420p(renderer, lattice, method):
+    """The yuv420p planes drawn with a frame (resolved band by band, or converted after
+    the atomic drawing), label included, are the numpy conversion of the frame."""
+    from taichi_shrink.viz.yuv import rgb_to_yuv420p_numpy, yuv420p_size
+    rng = np.random.default_rng(5)
+    kw = dict(displacement=rng.normal(0, 0.05, (lattice.n_polygons, 2)),
+              rotation=rng.normal(0, 0.05, lattice.n_polygons),
+              broken=rng.random(lattice.n_beams) < 0.3,
+              beam_strain=rng.uniform(0, EPS_TH, lattice.n_beams), strain=0.0123)
+    renderer.raster.method = method
+    try:
+        for mode in ("strain", "fragments"):
+            planes = np.zeros(yuv420p_size(renderer.height, renderer.width), dtype=np.uint8)
+            img = renderer.render(mode, yuv=planes, **kw)
+            assert np.array_equal(img, renderer.render(mode, **kw))
+            assert np.array_equal(planes, rgb_to_yuv420p_numpy(img)), mode
+    finally:
+        renderer.raster.method = "bands"
+    with pytest.raises(ParameterError, match="colour bar"):
+        renderer.render("strain", yuv=planes, colorbar=True, **kw)
+    with pytest.raises(ParameterError, match="yuv"):
+        renderer.render("strain", yuv=planes[:-1], **kw)
+
+
 def test_label_and_colour_bar(renderer, lattice, eps_th):
     bs = np.zeros(lattice.n_beams)
     plain = renderer.render("strain", beam_strain=bs, strain=0.0)

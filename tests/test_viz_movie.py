@@ -95,6 +95,13 @@ def test_frames_are_handed_over_in_the_background_and_an_encoder_failure_is_rais
     _, got = decode(path)
     assert len(got) == 6
     assert got[5][:, -5:, 0].mean() > 150 and got[0][:, -5:, 0].mean() < 60
+    with MovieWriter(tmp_path / "y.mp4") as mw:
+        f = fs[0]
+        mw.append(f, rgb_to_yuv420p_numpy(f))          # planes given: queued as they are
+        with pytest.raises(ParameterError, match="yuv planes"):
+            mw.append(f, np.zeros(10, dtype=np.uint8))
+    _, got = decode(tmp_path / "y.mp4")
+    assert len(got) == 1
     with pytest.raises(ParameterError, match="'queue_frames'"):
         MovieWriter(tmp_path / "z.mp4", queue_frames=0)
 

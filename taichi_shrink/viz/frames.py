@@ -40,6 +40,7 @@ from ..errors import ParameterError
 from ..lattice import Lattice
 from .palette import COLORS, STRAIN_LUT, color_graph, fragment_palette, strain_colors, strain_ratio
 from .raster import Rasterizer, pack_rgb
+from .yuv import update_region
 
 __all__ = ["FrameRenderer", "MODES", "default_width", "check_width", "check_mode",
            "fragment_labels", "draw_text", "text_bitmap"]
@@ -288,15 +289,21 @@ class FrameRenderer:
     def render(self, mode: str, *, displacement: np.ndarray | None = None,
                rotation: np.ndarray | None = None, broken: np.ndarray | None = None,
                beam_strain: np.ndarray | None = None, strain: float = 0.0,
-               broken_fraction: float | None = None, colorbar: bool = False) -> np.ndarray:
+               broken_fraction: float | None = None, colorbar: bool = False,
+               yuv: np.ndarray | None = None) -> np.ndarray:
         """One frame, (H, W, 3) uint8 (W + the colour bar's width with ``colorbar``).
 
         displacement : (N, 2) u_i [cm]; rotation : (N,) phi_i [rad]; broken : (B,) bool;
         beam_strain : (B,) eps_b (needed by mode ``strain``); strain : the imposed strain
         eps (label); broken_fraction : label value, default the fraction of ``broken``;
         colorbar : append the strain palette's colour bar (mode ``strain`` only).
+        yuv : a uint8 array of ``yuv420p_size(H, W)`` bytes (:mod:`.yuv`) that also
+            receives the frame's yuv420p planes, label included (a movie frame; not with
+            ``colorbar``).
         """
         check_mode(mode)
+        if colorbar and yuv is not None:
+            raise ParameterError("a frame with a colour bar has no yuv420p planes: pass colorbar or yuv")
         n, b = self.lattice.n_polygons, self.lattice.n_beams
         u = _optional_array("displacement", displacement, (n, 2), np.float64)
         phi = _optional_array("rotation", rotation, (n,), np.float64)
@@ -324,8 +331,10 @@ class FrameRenderer:
         else:
             ids, widths, colors = np.zeros(0, dtype=np.int32), 1.0, 0
         self.raster.set_anchored_segments(ids, widths, colors)
-        img = self.raster.render(_PACKED[background])
-        self._label(img, f"ε = {strain:.5f}   broken {100.0 * broken_fraction:.2f} %")
+        img = self.raster.render(_PACKED[background], yuv=yuv)
+        box = self._label(img, f"ε = {strain:.5f}   broken {100.0 * broken_fraction:.2f} %")
+        if yuv is not None:
+            update_region(img, yuv, *box)
         if colorbar:
             if mode == "strain":
                 img = np.concatenate([img, self.colorbar(self.height)], axis=1)
@@ -410,7 +419,8 @@ class FrameRenderer:
         """Label text height [pixels]."""
         return max(10, round(self.width / 56))
 
-    def _label(self, img: np.ndarray, text: str) -> None:
+    def _label(self, img: np.ndarray, text: str) -> tuple[int, int, int, int]:
+        """Draw ``text`` in a box at the top left; returns the box (y0, y1, x0, x1) [pixels]."""
         size = self.font_size
         alpha, base = text_bitmap(text, size)
         pad = max(2, size // 3)
@@ -418,6 +428,7 @@ class FrameRenderer:
         y1, x1 = min(img.shape[0], h + 3 * pad), min(img.shape[1], w + 3 * pad)
         _draw_box(img, pad // 2, y1, pad // 2, x1)
         draw_text(img, pad + pad // 2, pad + pad // 2 + base, text, size)
+        return pad // 2, y1, pad // 2, x1
 
     def colorbar(self, height: int) -> np.ndarray:
         """(height, w, 3) uint8 strip: the strain palette from r = 0 (bottom) to 1 (top), with

@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import OutputPathError, ParameterError
 from ..lattice import Lattice
 from ..runfile import check_writable
-from .yuv import rgb_to_yuv420p
+from .yuv import rgb_to_yuv420p, yuv420p_size
 
 __all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUFFIXES"]
 
@@ -164,12 +164,13 @@ class MovieWriter:
             return OutputPathError(f"movie file {str(self.path)!r}: ffmpeg stopped: {self._stderr()}")
         return exc
 
-    def append(self, frame: np.ndarray) -> None:
+    def append(self, frame: np.ndarray, yuv: np.ndarray | None = None) -> None:
         """Add one (H, W, 3) uint8 RGB frame; every frame must have the first one's size.
 
-        The frame is converted to yuv420p planes here (:func:`~taichi_shrink.viz.yuv.rgb_to_yuv420p`)
-        and the planes are written by a background thread; the caller may reuse the frame
-        at once.
+        The frame is converted to yuv420p planes here (:func:`~taichi_shrink.viz.yuv.rgb_to_yuv420p`),
+        or ``yuv`` holds them already (``FrameRenderer.render(..., yuv=...)``: then it is
+        queued as it is and must not be changed afterwards). The planes are written by a
+        background thread; the caller may reuse ``frame`` at once.
         """
         if self._closed:
             raise ParameterError(f"movie {str(self.path)!r} is already closed")
@@ -178,7 +179,12 @@ class MovieWriter:
             self._start(*f.shape[:2])
         if self._failure is not None:
             self.close()                              # raises the failure, drops the file
-        self._queue.put(rgb_to_yuv420p(f))
+        if yuv is None:
+            yuv = rgb_to_yuv420p(f)
+        elif yuv.dtype != np.uint8 or yuv.shape != (yuv420p_size(*f.shape[:2]),):
+            raise ParameterError(f"yuv planes of a {f.shape[1]} x {f.shape[0]} frame must be "
+                                 f"{yuv420p_size(*f.shape[:2])} uint8 bytes; got {yuv.dtype} {yuv.shape}")
+        self._queue.put(yuv)
         self.n_frames += 1
 
     def _stderr(self) -> str:
@@ -413,7 +419,8 @@ class LiveOutput:
                 return
         renderer = self._get_renderer()
         if frame_due:
-            self._writer.append(renderer.render(self.mode, **kw))
+            planes = np.empty(yuv420p_size(renderer.height, renderer.width), dtype=np.uint8)
+            self._writer.append(renderer.render(self.mode, yuv=planes, **kw), planes)
             # the first frame strictly after this state (a state a hair below a frame's
             # strain counts as that frame)
             k = math.floor((strain + self._slack(strain)) / self.frame_every) + 1

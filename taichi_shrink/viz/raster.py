@@ -56,6 +56,7 @@ import numpy as np
 import taichi as ti
 
 from ..errors import ParameterError
+from .yuv import chroma, luma, rgb_to_yuv420p, yuv420p_size
 
 __all__ = ["Rasterizer", "pack_rgb", "unpack_rgb", "MAX_SEGMENTS", "BAND_ROWS", "GROW", "SERIAL_BELOW"]
 
@@ -357,11 +358,15 @@ class Rasterizer:
         self.n_segments = n
 
     # ----------------------------------------------------------------- drawing
-    def render(self, background: int = 0xFFFFFF, out: np.ndarray | None = None) -> np.ndarray:
+    def render(self, background: int = 0xFFFFFF, out: np.ndarray | None = None,
+               yuv: np.ndarray | None = None) -> np.ndarray:
         """Draw the polygons, then the segments, over ``background`` (``0xRRGGBB``).
 
         Returns the (H, W, 3) uint8 image, written straight into ``out`` when given (a
         C-contiguous uint8 array of that shape), which saves a copy of the image field.
+        ``yuv``: a C-contiguous uint8 array of :func:`~taichi_shrink.viz.yuv.yuv420p_size`
+        bytes (even H and W) that also receives the image's yuv420p planes, computed while
+        each band is resolved (a movie frame's planes, without a pass of its own).
         """
         if out is None:
             out = np.empty((self.height, self.width, 3), dtype=np.uint8)
@@ -369,11 +374,22 @@ class Rasterizer:
                 or not out.flags.c_contiguous:
             raise ParameterError(f"out must be a C-contiguous uint8 array of shape "
                                  f"({self.height}, {self.width}, 3)")
+        if yuv is not None:
+            n = yuv420p_size(self.height, self.width)
+            if self.height % 2 or self.width % 2 or yuv.shape != (n,) or yuv.dtype != np.uint8 \
+                    or not yuv.flags.c_contiguous:
+                raise ParameterError(f"yuv must be a C-contiguous uint8 array of {n} bytes "
+                                     f"(even width and height; got {self.width} x {self.height})")
         if self._bands():
-            self._render_bands(self._n_poly(), out.reshape(-1), int(background))
+            if yuv is None:
+                self._render_bands(self._n_poly(), out.reshape(-1), int(background))
+            else:
+                self._render_bands_yuv(self._n_poly(), out.reshape(-1), yuv, int(background))
         else:
             self._rasterize_atomic()
             self._resolve_to(out.reshape(-1), int(background))
+            if yuv is not None:
+                rgb_to_yuv420p(out, yuv)
         return out
 
     def draw(self, background: int = 0xFFFFFF) -> None:
@@ -749,6 +765,39 @@ class Rasterizer:
                 for y in range(y_from, y_to + 1):
                     for x in range(self.width):
                         self._write(out, y, x, self._pixel(y, x, background))
+
+    @ti.kernel
+    def _render_bands_yuv(self, n_poly: ti.i32, out: ti.types.ndarray(dtype=ti.u8, ndim=1),
+                          yuv: ti.types.ndarray(dtype=ti.u8, ndim=1), background: ti.i32):
+        # _render_bands, resolving the band by 2 x 2 blocks that also give the yuv420p
+        # planes (BAND_ROWS and the height are even, so a block never straddles two bands)
+        w = self.width
+        wc = self.width // 2
+        n_luma = self.height * self.width
+        n_chroma = (self.height // 2) * wc
+        for t in range(self.n_bands * ti.static(_SPREAD)):
+            if t % ti.static(_SPREAD) == 0:
+                y_from, y_to = self._draw_band(t // ti.static(_SPREAD), n_poly)
+                for cy in range(y_from // 2, (y_to + 1) // 2):
+                    for cx in range(wc):
+                        sr = 0
+                        sg = 0
+                        sb = 0
+                        for dy, dx in ti.static(ti.ndrange(2, 2)):
+                            y = 2 * cy + dy
+                            x = 2 * cx + dx
+                            c = self._pixel(y, x, background)
+                            self._write(out, y, x, c)
+                            r = (c >> 16) & 255
+                            g = (c >> 8) & 255
+                            b = c & 255
+                            yuv[y * w + x] = ti.cast(luma(r, g, b), ti.u8)
+                            sr += r
+                            sg += g
+                            sb += b
+                        cb, cr = chroma(sr, sg, sb)
+                        yuv[n_luma + cy * wc + cx] = ti.cast(cb, ti.u8)
+                        yuv[n_luma + n_chroma + cy * wc + cx] = ti.cast(cr, ti.u8)
 
     @ti.kernel
     def _fill_polygons_atomic(self, n: ti.i32):

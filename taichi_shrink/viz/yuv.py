@@ -27,7 +27,7 @@ import taichi as ti
 from .. import runtime
 from ..errors import ParameterError
 
-__all__ = ["rgb_to_yuv420p", "rgb_to_yuv420p_numpy", "yuv420p_size"]
+__all__ = ["rgb_to_yuv420p", "rgb_to_yuv420p_numpy", "yuv420p_size", "update_region", "luma", "chroma"]
 
 
 def yuv420p_size(height: int, width: int) -> int:
@@ -57,29 +57,46 @@ def rgb_to_yuv420p_numpy(rgb: np.ndarray) -> np.ndarray:
     return np.concatenate([y.ravel(), cb.ravel(), cr.ravel()]).astype(np.uint8)
 
 
+@ti.func
+def luma(r, g, b):
+    """Y of one pixel (i32 R, G, B in 0..255)."""
+    return 16 + ((66 * r + 129 * g + 25 * b + 128) >> 8)
+
+
+@ti.func
+def chroma(sr, sg, sb):
+    """(Cb, Cr) of a 2 x 2 block from its sums of R, G, B (i32)."""
+    return 128 + ((-38 * sr - 74 * sg + 112 * sb + 512) >> 10), \
+        128 + ((112 * sr - 94 * sg - 18 * sb + 512) >> 10)
+
+
 @ti.kernel
-def _yuv420p(rgb: ti.types.ndarray(dtype=ti.u8, ndim=3), out: ti.types.ndarray(dtype=ti.u8, ndim=1)):
-    h = rgb.shape[0]
-    w = rgb.shape[1]
+def _yuv420p(rgb: ti.types.ndarray(dtype=ti.u8, ndim=1), out: ti.types.ndarray(dtype=ti.u8, ndim=1),
+             h: ti.i32, w: ti.i32):
     hc = h // 2
     wc = w // 2
-    for cy, cx in ti.ndrange(hc, wc):
-        sr = 0
-        sg = 0
-        sb = 0
-        for dy, dx in ti.static(ti.ndrange(2, 2)):
-            y = 2 * cy + dy
-            x = 2 * cx + dx
-            r = ti.cast(rgb[y, x, 0], ti.i32)
-            g = ti.cast(rgb[y, x, 1], ti.i32)
-            b = ti.cast(rgb[y, x, 2], ti.i32)
-            out[y * w + x] = ti.cast(16 + ((66 * r + 129 * g + 25 * b + 128) >> 8), ti.u8)
-            sr += r
-            sg += g
-            sb += b
-        c = cy * wc + cx
-        out[h * w + c] = ti.cast(128 + ((-38 * sr - 74 * sg + 112 * sb + 512) >> 10), ti.u8)
-        out[h * w + hc * wc + c] = ti.cast(128 + ((112 * sr - 94 * sg - 18 * sb + 512) >> 10), ti.u8)
+    # one pair of rows per block of 512 iterations (Taichi's CPU backend hands out loops
+    # in blocks of at least 512: see raster._SPREAD), the other iterations idle
+    for t in range(hc * 512):
+        if t % 512 == 0:
+            cy = t // 512
+            for cx in range(wc):
+                sr = 0
+                sg = 0
+                sb = 0
+                for dy, dx in ti.static(ti.ndrange(2, 2)):
+                    p = (2 * cy + dy) * w + 2 * cx + dx
+                    r = ti.cast(rgb[3 * p], ti.i32)
+                    g = ti.cast(rgb[3 * p + 1], ti.i32)
+                    b = ti.cast(rgb[3 * p + 2], ti.i32)
+                    out[p] = ti.cast(luma(r, g, b), ti.u8)
+                    sr += r
+                    sg += g
+                    sb += b
+                cb, cr = chroma(sr, sg, sb)
+                c = cy * wc + cx
+                out[h * w + c] = ti.cast(cb, ti.u8)
+                out[h * w + hc * wc + c] = ti.cast(cr, ti.u8)
 
 
 def rgb_to_yuv420p(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -92,5 +109,23 @@ def rgb_to_yuv420p(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray
     n = yuv420p_size(*f.shape[:2])
     if out is None or out.dtype != np.uint8 or out.shape != (n,) or not out.flags.c_contiguous:
         out = np.empty(n, dtype=np.uint8)
-    _yuv420p(f, out)
+    _yuv420p(f.reshape(-1), out, f.shape[0], f.shape[1])
     return out
+
+
+def update_region(rgb: np.ndarray, planes: np.ndarray, y0: int, y1: int, x0: int, x1: int) -> None:
+    """Convert rows y0..y1-1, columns x0..x1-1 of the (H, W, 3) frame ``rgb`` again into
+    its yuv420p ``planes`` (after drawing over that region); the bounds are widened to even
+    numbers (numpy: meant for small regions such as a label)."""
+    h, w = rgb.shape[:2]
+    y0, x0 = max(0, y0) & ~1, max(0, x0) & ~1
+    y1, x1 = min(h, y1 + (y1 & 1)), min(w, x1 + (x1 & 1))
+    if y1 <= y0 or x1 <= x0:
+        return
+    part = rgb_to_yuv420p_numpy(rgb[y0:y1, x0:x1])
+    ph, pw = y1 - y0, x1 - x0
+    planes[:h * w].reshape(h, w)[y0:y1, x0:x1] = part[:ph * pw].reshape(ph, pw)
+    hc, wc, n = h // 2, w // 2, ph * pw // 4
+    for k in range(2):
+        plane = planes[h * w + k * hc * wc:h * w + (k + 1) * hc * wc].reshape(hc, wc)
+        plane[y0 // 2:y1 // 2, x0 // 2:x1 // 2] = part[ph * pw + k * n:ph * pw + (k + 1) * n].reshape(ph // 2, pw // 2)
