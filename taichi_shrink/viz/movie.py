@@ -118,8 +118,18 @@ class MovieWriter:
         self._failure: BaseException | None = None
         self._written = False
 
-    def _start(self, height: int, width: int) -> None:
+    def ffmpeg_command(self, height: int, width: int, out: str | Path, piped: str = "yuv420p") -> list[str]:
+        """The ffmpeg command line that encodes frames of height x width pixels, piped as
+        raw ``piped`` frames (this writer pipes yuv420p; ``rgb24`` leaves the conversion to
+        ffmpeg: ``benchmarks/bench_encoder.py`` compares the two), into the MP4 ``out``."""
         import imageio_ffmpeg
+        return [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin",
+                "-f", "rawvideo", "-pix_fmt", piped, "-s", f"{width}x{height}", "-r", f"{self.fps:g}",
+                "-i", "pipe:0", "-an", "-c:v", "libx264", "-preset", self.preset, "-crf", str(self.crf),
+                "-threads", "1", "-pix_fmt", "yuv420p", "-colorspace", "smpte170m", "-color_range", "tv",
+                "-movflags", "+faststart", "-f", "mp4", str(out)]
+
+    def _start(self, height: int, width: int) -> None:
         if height % 2 or width % 2:
             raise ParameterError(f"movie frames must have even width and height for yuv420p; "
                                  f"got {width} x {height} pixels")
@@ -127,11 +137,7 @@ class MovieWriter:
                                    dir=self.path.parent)
         os.close(fd)
         self._tmp = Path(tmp)
-        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-nostdin",
-               "-f", "rawvideo", "-pix_fmt", "yuv420p", "-s", f"{width}x{height}", "-r", f"{self.fps:g}",
-               "-i", "pipe:0", "-an", "-c:v", "libx264", "-preset", self.preset, "-crf", str(self.crf),
-               "-threads", "1", "-pix_fmt", "yuv420p", "-colorspace", "smpte170m", "-color_range", "tv",
-               "-movflags", "+faststart", "-f", "mp4", str(self._tmp)]
+        cmd = self.ffmpeg_command(height, width, self._tmp)
         nice = self.nice
 
         def lower_priority() -> None:       # runs in the child before ffmpeg starts
