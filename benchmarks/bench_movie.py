@@ -62,7 +62,7 @@ if args["variant"] != "none":
     renderer.render = timed("render", renderer.render)
     writer = live._writer
     if args["variant"] == "render":
-        def drop(frame, **kw):
+        def drop(frame, *a, **kw):
             writer.n_frames += 1
         writer.append = drop
     writer.append = timed("append", writer.append)
