@@ -3,14 +3,19 @@ in rounds (this host's speed drifts by tens of per cent within minutes, so only
 interleaved timings compare), with the time of every part a frame costs.
 
     python benchmarks/bench_movie.py [--L 80] [--until 0.05] [--rounds 2] [--threads 2]
-                                     [--variants none,render,movie] [--out FILE.md]
+                                     [--variants none,render,movie[,cut,pause]]
+                                     [--out FILE.md]
 
 One child process per timing, the variants in turn within each round:
 
 - ``none``: the plain run (``taichi-shrink run --L 80 --until 0.05``: the demo's protocol);
 - ``render``: frames drawn at the default interval (until / 200, 201 frames) and dropped,
   no encoder;
-- ``movie``: frames drawn and encoded (the run's ``--movie``).
+- ``movie``: frames drawn and encoded (the run's ``--movie``);
+- ``cut``: the run stops at every frame's strain and reads the state, draws nothing (what
+  stopping for a frame costs by itself);
+- ``pause``: like ``cut``, then sleeps 20 ms, about a frame's drawing, with the cores idle
+  (what a pause costs the time steps that follow it).
 
 Each child times ``Simulation.run`` (the renderer is built and compiled before, as the
 command line does) and, inside it, the time steps (``Engine.advance``), the state read
@@ -55,7 +60,31 @@ def timed(name, f):
 
 sim.engine.advance = timed("advance", sim.engine.advance)
 observers = []
-if args["variant"] != "none":
+
+
+class Stub:
+    """Wants the states of the movie's frames and draws nothing ("cut"), or sleeps for
+    as long as a frame is drawn ("pause")."""
+    def __init__(self, every, until, pause):
+        self.every, self.until, self.pause, self.k, self.n_frames = every, until, pause, 0, 0
+
+    def next_strain(self):
+        s = self.k * self.every
+        return s - 1e-9 * max(s, self.every) if s <= self.until * (1 + 1e-9) else float("inf")
+
+    def update(self, state):
+        self.k, self.n_frames = self.k + 1, self.n_frames + 1
+        if self.pause:
+            time.sleep(self.pause)
+
+    def close(self):
+        pass
+
+
+if args["variant"] in ("cut", "pause"):
+    sim.sample_state = timed("sample", sim.sample_state)
+    observers.append(Stub(args["until"] / 200, args["until"], 0.02 if args["variant"] == "pause" else 0.0))
+elif args["variant"] != "none":
     live = LiveOutput(sim.lattices[0], sim.specs[0].eps_th, movie=args["movie"], until=args["until"])
     live.prepare()
     renderer = live._get_renderer()
