@@ -22,8 +22,9 @@ command line does) and, inside it, the time steps (``Engine.advance``), the stat
 for each frame (``sample_state``), the drawing (``FrameRenderer.render``) and the hand-over
 to the encoder (``MovieWriter.append``). Printed: every timing, then per variant the
 median run time, its overhead over ``none`` and the parts per frame; the stepping
-slowdown is the time steps' extra time with frames (a chunk of steps after a pause runs
-slower: caches and idle cores) and the encoder's CPU taken from the steps.
+slowdown is the time steps' extra time with frames: the encoder's CPU taken from the
+steps, and whatever the host's speed drifted by between the processes (often more than
+a movie costs: ``bench_movie_blocks.py`` measures inside one run instead).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """RGB frames to the planar YUV 4:2:0 (``yuv420p``) that H.264 movies store.
 
-The conversion is ITU-R BT.601 in limited ("TV") range, in the 8-bit integer form of
-ITU-R BT.601 / SMPTE 170M, as ffmpeg's own rgb24 -> yuv420p conversion assumes when a
-stream carries no colour tags:
+The conversion is ITU-R BT.601 in limited ("TV") range (the matrix ffmpeg's own rgb24 ->
+yuv420p conversion uses by default; the movies are tagged ``smpte170m``, i.e. BT.601), in
+its 8-bit integer form:
 
     Y  = 16  + ((  66 R + 129 G +  25 B + 128) >> 8)          per pixel
     Cb = 128 + (( -38 R -  74 G + 112 B + 128) >> 8)          per 2 x 2 block,
@@ -13,10 +13,12 @@ lies in 16..235 (Y) and 16..240 (Cb, Cr). The planes are packed one after the ot
 (H x W), then Cb and Cr (H/2 x W/2 each), H and W even.
 
 :func:`rgb_to_yuv420p` runs a Taichi kernel when the Taichi runtime is up
-(:func:`taichi_shrink.init`), about 1 ms for a 1024^2 frame on 2 threads, and the numpy
-reference :func:`rgb_to_yuv420p_numpy` otherwise (~10 ms); both give the same bytes.
-Handing ffmpeg these planes instead of RGB halves the bytes piped per frame and saves the
-encoder its own conversion (benchmarks/OPTIMISATION.md, entry 36).
+(:func:`taichi_shrink.init`), and the numpy reference :func:`rgb_to_yuv420p_numpy`
+otherwise (several times slower); both give the same bytes. A movie's frames need neither:
+the rasterizer computes their planes while it resolves them (``Rasterizer.render(...,
+yuv=...)``, with :func:`luma` and :func:`chroma`), and :func:`update_region` converts the
+label's box again. Handing ffmpeg these planes instead of RGB halves the bytes piped per
+frame and saves the encoder its own conversion (benchmarks/OPTIMISATION.md, entry 36).
 """
 
 # no "from __future__ import annotations": Taichi reads kernel annotations as objects
