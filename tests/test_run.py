@@ -128,6 +128,7 @@ def test_an_engine_reloaded_with_another_layer_runs_it_as_a_new_one_would(ti_f64
     with pytest.raises(ValueError, match="does not fit"):
         a.engine.load(Simulation(Params(L=16, seed=0)).model)
     counts = Engine.counts(b.model)
+    assert Engine.counts_of(b.lattices) == counts              # the batch's counts before assembling it
     assert a.engine.fits(counts, second.dt, second.integrator, second.tension_only, second.contacts)
     ts.init(arch="cpu", threads=2, precision="f64", force=True)   # drops the engine's fields
     assert not a.engine.fits(counts, second.dt, second.integrator, second.tension_only, second.contacts)

@@ -187,6 +187,13 @@ class Engine:
         return model.n_polygons, model.n_beams, len(model.polygon_vert_rel), model.n_samples
 
     @staticmethod
+    def counts_of(lattices) -> tuple[int, int, int, int]:
+        """:meth:`counts` of the model a batch of ``lattices`` assembles into, without
+        assembling it (for :meth:`fits` before a model is built)."""
+        return (sum(lat.n_polygons for lat in lattices), sum(lat.n_beams for lat in lattices),
+                sum(len(lat.polygon_verts) for lat in lattices), len(lattices))
+
+    @staticmethod
     def _shape_of(counts: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
         """The field lengths for ``counts``: polygons, beam and vertex capacities, samples."""
         N, B, V, S = counts

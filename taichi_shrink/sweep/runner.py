@@ -383,6 +383,7 @@ def run_chunk(params: Sequence[Params], checkpoint: str | None = None,
     checkpoint).
     """
     global _CHUNKS_RUN, _ENGINE
+    from ..engine import Engine
     from ..lattice import build_lattice
     from ..runtime import current, init
     from ..simulation import Simulation
@@ -391,8 +392,7 @@ def run_chunk(params: Sequence[Params], checkpoint: str | None = None,
     with _TAICHI_LOCK:
         t0, c0 = time.perf_counter(), time.process_time()
         lattices = [build_lattice(p) for p in params]
-        counts = (sum(lat.n_polygons for lat in lattices), sum(lat.n_beams for lat in lattices),
-                  sum(len(lat.polygon_verts) for lat in lattices), len(lattices))
+        counts = Engine.counts_of(lattices)
         state = current() or {}
         engine = _ENGINE
         if engine is not None and not (

@@ -187,9 +187,9 @@ class MovieWriter:
             self.close()                              # raises the failure, drops the file
         if yuv is None:
             yuv = rgb_to_yuv420p(f)
-        elif yuv.dtype != np.uint8 or yuv.shape != (yuv420p_size(*f.shape[:2]),):
+        elif yuv.dtype != np.uint8 or yuv.shape != (yuv420p_size(*f.shape[:2]),) or not yuv.flags.c_contiguous:
             raise ParameterError(f"yuv planes of a {f.shape[1]} x {f.shape[0]} frame must be "
-                                 f"{yuv420p_size(*f.shape[:2])} uint8 bytes; got {yuv.dtype} {yuv.shape}")
+                                 f"{yuv420p_size(*f.shape[:2])} contiguous uint8 bytes; got {yuv.dtype} {yuv.shape}")
         self._queue.put(yuv)
         self.n_frames += 1
 
