@@ -3,6 +3,7 @@
 import json
 import shutil
 import subprocess
+import sys
 
 import h5py
 import numpy as np
@@ -65,6 +66,15 @@ def test_console_script_and_argparse_errors():
     assert r.returncode == 0 and "--delta" in r.stdout and "--strain-rate" in r.stdout
     r = subprocess.run([exe, "run", "--L", "abc", "--out", "x.h5"], capture_output=True, text=True)
     assert r.returncode == 2 and "--L" in r.stderr
+
+
+def test_python_dash_m_runs_the_command_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "taichi_shrink", "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.startswith("taichi-shrink ")
+    r = subprocess.run([sys.executable, "-m", "taichi_shrink", "run", "--delta", "1.5", "--out", str(tmp_path / "x.h5")],
+                       capture_output=True, text=True)
+    assert r.returncode != 0 and "'delta' = 1.5" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "x.h5").exists()
 
 
 def test_demo_writes_run_file_movie_stills_and_summary(ti_f64, tmp_path, capsys):
