@@ -37,6 +37,18 @@ def crack_state(lattice, rng: np.random.Generator, cell: float = 12.0, eps_th: f
                 strain=0.02, broken_fraction=float(broken.mean()))
 
 
+def crack_layer(L: int, threads: int, arch: str = "cpu"):
+    """Taichi started (``arch``, ``threads``), the benchmarks' layer of size L (a = 0.8,
+    seed 1) and its made-up :func:`crack_state`: (lattice, state)."""
+    import taichi_shrink
+    from taichi_shrink.lattice import build_lattice
+    from taichi_shrink.params import Params
+
+    taichi_shrink.init(arch=arch, threads=threads)
+    lattice = build_lattice(Params(L=L, a=0.8, seed=1))
+    return lattice, crack_state(lattice, np.random.default_rng(0))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--L", type=int, default=80)
@@ -48,14 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--modes", default="strain,cracks,fragments,lattice")
     args = ap.parse_args(argv)
 
-    import taichi_shrink
-    from taichi_shrink.lattice import build_lattice
-    from taichi_shrink.params import Params
     from taichi_shrink.viz.frames import FrameRenderer
 
-    taichi_shrink.init(arch=args.arch, threads=args.threads)
-    lattice = build_lattice(Params(L=args.L, a=0.8, seed=1))
-    state = crack_state(lattice, np.random.default_rng(0))
+    lattice, state = crack_layer(args.L, args.threads, args.arch)
     renderer = FrameRenderer(lattice, 0.03, width=args.width)
     renderer.raster.method = args.method
     print(f"L = {args.L}: {lattice.n_polygons} polygons, {lattice.n_beams} beams, "

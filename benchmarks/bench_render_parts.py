@@ -71,16 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=20)
     args = ap.parse_args(argv)
 
-    import taichi_shrink
     import taichi_shrink.viz.frames as frames
-    from bench_render import crack_state
-    from taichi_shrink.lattice import build_lattice
-    from taichi_shrink.params import Params
+    from bench_render import crack_layer
     from taichi_shrink.viz.yuv import yuv420p_size
 
-    taichi_shrink.init(arch="cpu", threads=args.threads)
-    lattice = build_lattice(Params(L=args.L, a=0.8, seed=1))
-    state = crack_state(lattice, np.random.default_rng(0))
+    lattice, state = crack_layer(args.L, args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         names = ["working tree"]
         classes = [frames.Rasterizer]

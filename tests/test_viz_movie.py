@@ -138,6 +138,10 @@ def test_yuv420p_planes_are_bt601_limited_range(ti_cpu):
     assert np.abs(cr - (128 + 224 * (m[..., 0] - my) / 1.402).ravel()).max() <= 1.0
     assert (y[0, 0], cb[0], cr[0], y[0, 2], cb[1], cr[1]) == (16, 128, 128, 235, 128, 128)
     assert np.array_equal(rgb_to_yuv420p(f), ref)     # the kernel (the runtime is up)
+    out = np.zeros_like(ref)
+    assert rgb_to_yuv420p(f, out) is out and np.array_equal(out, ref)
+    with pytest.raises(ParameterError, match="yuv planes"):
+        rgb_to_yuv420p(f, out[:-1])                   # planes of the wrong size are refused
     with pytest.raises(ParameterError, match="even"):
         rgb_to_yuv420p(np.zeros((3, 4, 3), dtype=np.uint8))
 

@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import OutputPathError, ParameterError
 from ..lattice import Lattice
 from ..runfile import check_writable
-from .yuv import rgb_to_yuv420p, yuv420p_size
+from .yuv import check_planes, rgb_to_yuv420p, yuv420p_size
 
 __all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUFFIXES"]
 
@@ -187,9 +187,8 @@ class MovieWriter:
             self.close()                              # raises the failure, drops the file
         if yuv is None:
             yuv = rgb_to_yuv420p(f)
-        elif yuv.dtype != np.uint8 or yuv.shape != (yuv420p_size(*f.shape[:2]),) or not yuv.flags.c_contiguous:
-            raise ParameterError(f"yuv planes of a {f.shape[1]} x {f.shape[0]} frame must be "
-                                 f"{yuv420p_size(*f.shape[:2])} contiguous uint8 bytes; got {yuv.dtype} {yuv.shape}")
+        else:
+            check_planes(yuv, *f.shape[:2])
         self._queue.put(yuv)
         self.n_frames += 1
 

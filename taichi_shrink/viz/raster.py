@@ -56,7 +56,7 @@ import numpy as np
 import taichi as ti
 
 from ..errors import ParameterError
-from .yuv import chroma, luma, rgb_to_yuv420p, yuv420p_size
+from .yuv import check_planes, chroma, luma, rgb_to_yuv420p
 
 __all__ = ["Rasterizer", "pack_rgb", "unpack_rgb", "MAX_SEGMENTS", "BAND_ROWS", "GROW", "SERIAL_BELOW"]
 
@@ -375,11 +375,7 @@ class Rasterizer:
             raise ParameterError(f"out must be a C-contiguous uint8 array of shape "
                                  f"({self.height}, {self.width}, 3)")
         if yuv is not None:
-            n = yuv420p_size(self.height, self.width)
-            if self.height % 2 or self.width % 2 or yuv.shape != (n,) or yuv.dtype != np.uint8 \
-                    or not yuv.flags.c_contiguous:
-                raise ParameterError(f"yuv must be a C-contiguous uint8 array of {n} bytes "
-                                     f"(even width and height; got {self.width} x {self.height})")
+            check_planes(yuv, self.height, self.width)
         if self._bands():
             if yuv is None:
                 self._render_bands(self._n_poly(), out.reshape(-1), int(background))

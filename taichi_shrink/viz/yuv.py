@@ -29,12 +29,24 @@ import taichi as ti
 from .. import runtime
 from ..errors import ParameterError
 
-__all__ = ["rgb_to_yuv420p", "rgb_to_yuv420p_numpy", "yuv420p_size", "update_region", "luma", "chroma"]
+__all__ = ["rgb_to_yuv420p", "rgb_to_yuv420p_numpy", "yuv420p_size", "check_planes", "update_region",
+           "luma", "chroma"]
 
 
 def yuv420p_size(height: int, width: int) -> int:
     """Bytes of one yuv420p frame of height x width pixels (both even)."""
     return height * width + 2 * (height // 2) * (width // 2)
+
+
+def check_planes(planes: np.ndarray, height: int, width: int) -> None:
+    """Raise ParameterError unless ``planes`` can hold the yuv420p planes of a frame of
+    height x width pixels: even sizes, a C-contiguous uint8 array of
+    :func:`yuv420p_size` bytes."""
+    n = yuv420p_size(height, width)
+    if height % 2 or width % 2 or planes.dtype != np.uint8 or planes.shape != (n,) \
+            or not planes.flags.c_contiguous:
+        raise ParameterError(f"yuv planes of a {width} x {height} frame must be a C-contiguous uint8 array "
+                             f"of {n} bytes (yuv420p: even width and height); got {planes.dtype} {planes.shape}")
 
 
 def _check(rgb: np.ndarray) -> np.ndarray:
@@ -104,13 +116,18 @@ def _yuv420p(rgb: ti.types.ndarray(dtype=ti.u8, ndim=1), out: ti.types.ndarray(d
 def rgb_to_yuv420p(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """The (H W 3/2,) uint8 yuv420p planes of an (H, W, 3) uint8 frame: the Taichi kernel
     when the runtime is up, else :func:`rgb_to_yuv420p_numpy`. ``out``: a C-contiguous
-    uint8 array of that length to write into (kernel only; a new array otherwise)."""
+    uint8 array of that length to write into (:func:`check_planes`; a new array when None)."""
     f = _check(rgb)
+    if out is not None:
+        check_planes(out, *f.shape[:2])
     if runtime.current() is None:
-        return rgb_to_yuv420p_numpy(f)
-    n = yuv420p_size(*f.shape[:2])
-    if out is None or out.dtype != np.uint8 or out.shape != (n,) or not out.flags.c_contiguous:
-        out = np.empty(n, dtype=np.uint8)
+        planes = rgb_to_yuv420p_numpy(f)
+        if out is None:
+            return planes
+        out[:] = planes
+        return out
+    if out is None:
+        out = np.empty(yuv420p_size(*f.shape[:2]), dtype=np.uint8)
     _yuv420p(f.reshape(-1), out, f.shape[0], f.shape[1])
     return out
 
