@@ -54,3 +54,56 @@ def test_verlet_converges(ti_f64):
     e2 = _oscillator_error("verlet", 2e-6)
     assert math.log2(e1 / e2) > 0.9
     assert e2 < 1e-2
+
+
+def _top_mode_error(omega_dt: float, periods: float = 2.0, L: int = 10) -> float:
+    """Free, damped oscillation of a random lattice's stiffest mode, integrated by the
+    engine (intact beams, substrate, damping; no shrinkage, no contacts) with the time
+    step dt = omega_dt / omega_max, against the closed form. The mode comes from the
+    reference's linearised stiffness K (numpy): K v = omega^2 M v on the free polygons.
+    Damping is -gamma M v for every degree of freedom, so the mode stays a mode and x(t)
+    is the damped oscillator's solution. Returns the error relative to the start amplitude."""
+    import reference as ref
+    from taichi_shrink.lattice import build_lattice
+
+    p = Params(L=L, seed=1, contacts=False)
+    lat = build_lattice(p)
+    layer = ref.RefLayer.from_lattice(lat, p)
+    free = np.repeat(layer.free, 3)
+    m = np.stack([layer.mass, layer.mass, layer.J], 1).ravel()[free]
+    K = ref.stiffness_matrix(layer).toarray()[np.ix_(free, free)]
+    s = 1.0 / np.sqrt(m)
+    w2, vecs = np.linalg.eigh(s[:, None] * K * s[None, :])
+    w = math.sqrt(w2[-1])
+    dt = omega_dt / w
+    mode = np.zeros(3 * layer.n)
+    mode[free] = s * vecs[:, -1]
+    amp = 1e-8 / np.abs(mode).max()        # 1e-8 cm (rad): linear to ~1e-8
+    mode = (amp * mode).reshape(-1, 3)
+
+    eps_th, theta_th = draw_thresholds(lat.n_beams, p)
+    eng = Engine(assemble([SampleSpec(p, lat, eps_th, theta_th)]), dt, "gear5", contacts=False, serial=True)
+    gamma = layer.gamma
+    wd = math.sqrt(w**2 - gamma**2 / 4)
+    d = [1.0, 0.0]                         # x^(k)(0) of x'' = -w^2 x - gamma x', x(0) = 1
+    for _ in range(4):
+        d.append(-w**2 * d[-2] - gamma * d[-1])
+    for k, f in enumerate(eng.q):
+        f.from_numpy(mode * d[k] * dt**k / math.factorial(k))
+    eng.q_corrected.copy_from(eng.q[0])
+    n = int(round(periods * 2 * math.pi / wd / dt))
+    eng.advance(0, n, 0.0, 0.0)
+    t = n * dt
+    x = math.exp(-gamma * t / 2) * (math.cos(wd * t) + gamma / (2 * wd) * math.sin(wd * t))
+    return float(np.abs(eng.get_q(0) - x * mode).max() / np.abs(mode).max())
+
+
+def test_gear5_integrates_the_lattice_stiffest_mode_at_the_sweep_time_step(ti_f64):
+    # omega_max dt of L = 40 and 80 layers (`python benchmarks/omega_max.py`, seeds 0, 1):
+    # 0.104-0.108 at the default dt = 2e-6 s, 0.207-0.216 at the paper recipe's 4e-6 s
+    # (render/paper.toml). A small layer's stiffest mode at omega dt = 0.22 and 0.11
+    # follows the closed form, with the error falling at the integrator's order.
+    e_recipe = _top_mode_error(0.22)
+    e_default = _top_mode_error(0.11)
+    assert e_recipe < 1e-4, e_recipe       # measured: ~2e-5
+    assert math.log2(e_recipe / e_default) > 4.5, (e_recipe, e_default)   # measured: ~5

@@ -303,6 +303,32 @@ def test_checkpoint_resume_is_bit_identical(ti_f64, tmp_path, protocol):
 
 
 @pytest.mark.parametrize("delta", [0.0, 0.6])
+def test_doubled_time_step_moves_the_breaks_by_a_few_steps(ti_f64, delta):
+    """The paper recipe's dt = 4e-6 s (render/paper.toml) against the default 2e-6 s: the
+    same beams break, at the same onset to one step, and the k-th break of one run lies
+    within a strain of 2e-5 (10 steps at 2e-6 s) of the other's k-th for 90 % of the
+    breaks (measured on seeds 0-5: 95 % within 1.4e-5 but for one seed at delta = 0.6,
+    whose later breaks drift by up to 4.5e-4; at L = 12 some runs branch further, which
+    the L = 40 and L = 80 studies in the README show is statistically invisible)."""
+    shifts, ends = [], []
+    for seed in range(3):
+        base = dict(L=10, until=0.04, delta=delta, seed=seed)
+        a = simulate(Params(**base, dt=2e-6))
+        b = simulate(Params(**base, dt=4e-6))
+        step_b = Params().strain_rate * 4e-6                  # strain per step of run b
+        assert abs(b.onset_strain - a.onset_strain) <= step_b + 1e-12
+        sa = np.sort(a.broken_at[np.isfinite(a.broken_at)])
+        sb = np.sort(b.broken_at[np.isfinite(b.broken_at)])
+        ends.append((sa.size, sb.size))
+        n = min(sa.size, sb.size)
+        shifts.append(np.abs(sa[:n] - sb[:n]))
+    shifts = np.concatenate(shifts)
+    for na, nb in ends:
+        assert abs(na - nb) <= 0.02 * na, ends
+    assert np.mean(shifts <= 2e-5) >= 0.9, np.quantile(shifts, [0.5, 0.9, 1.0])
+
+
+@pytest.mark.parametrize("delta", [0.0, 0.6])
 def test_fast_forwarded_elastic_stage_leaves_the_cracks_unchanged(ti_f64, delta):
     base = dict(L=10, until=0.03, delta=delta, seed=2, strain_rate=1.0)
     slow = simulate(Params(**base, elastic_speedup=1.0))

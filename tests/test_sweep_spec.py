@@ -158,13 +158,14 @@ def test_config_file(tmp_path):
         load_sweep_config(cfg)
 
 
-@pytest.mark.parametrize("name, L, n_delta, samples", [("reduced", 40, 11, 30), ("paper", 80, 21, 200)])
-def test_render_recipes(name, L, n_delta, samples):
+@pytest.mark.parametrize("name, L, n_delta, samples, dt", [("reduced", 40, 11, 30, 2e-6),
+                                                         ("paper", 80, 21, 200, 4e-6)])
+def test_render_recipes(name, L, n_delta, samples, dt):
     from pathlib import Path
     render = Path(__file__).resolve().parents[1] / "render"
     scalars, axes, opts = load_sweep_config(render / f"{name}.toml")
     spec = SweepSpec.make(Params(**scalars), axes, opts["samples"], opts["base_seed"])
-    assert spec.base.L == L and spec.samples == samples
+    assert spec.base.L == L and spec.samples == samples and spec.base.dt == dt
     assert spec.axes == (("delta", tuple(round(k / (n_delta - 1), 12) for k in range(n_delta))),)
     assert len(spec.runs()) == n_delta * samples
     assert (render / f"{name}.sh").stat().st_mode & 0o111
