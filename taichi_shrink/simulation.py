@@ -335,8 +335,7 @@ class Simulation:
             show()
 
     # ----------------------------------------------------------------- checkpoints
-    _STATE_FIELDS = ("beam_intact", "beam_broken_at", "beam_broken_step", "beam_eps_b", "beam_theta",
-                     "sample_broken")
+    _STATE_FIELDS = ("beam_intact", "beam_broken_at", "beam_broken_step", "sample_broken")
 
     def _save_checkpoint(self, path: Path) -> None:
         """Write the whole evolving state to ``path`` (npz, temporary file + rename)."""

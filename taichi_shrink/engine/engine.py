@@ -7,8 +7,9 @@ Static fields mirror :class:`~taichi_shrink.engine.model.Model`; the evolving st
     beam_intact      (B,)  i32    1 while the beam holds
     beam_broken_at   (B,)  f64    imposed strain at which it broke (NaN while intact)
     beam_broken_step (B,)  i32    time step at which it broke (-1 while intact)
-    beam_eps_b       (B,)  real   beam strain at the last breaking check
-    beam_theta       (B,)  real   max(|Theta^i|, |Theta^j|) at the last check [rad]
+
+Beam strains and bending angles are not kept: :meth:`Engine.sample` computes them from q
+when a picture or a snapshot needs them.
 
 One time step is the composition in :meth:`Engine.step`. Forces are first computed per
 beam (both ends) and then gathered by each polygon over its beams in a fixed order, so
@@ -137,8 +138,6 @@ class Engine:
         self.beam_intact = ti.field(ti.i32, Bc)
         self.beam_broken_at = ti.field(ti.f64, Bc)
         self.beam_broken_step = ti.field(ti.i32, Bc)
-        self.beam_eps_b = ti.field(real, Bc)
-        self.beam_theta = ti.field(real, Bc)
         self.sample_broken = ti.field(ti.i32, S)
         self.sample_bad = ti.field(ti.i32, S)
         self.max_criterion = ti.field(real, ())   #: largest criterion of an intact beam since reset
@@ -265,8 +264,6 @@ class Engine:
         self.beam_intact.fill(1)
         self.beam_broken_at.fill(math.nan)
         self.beam_broken_step.fill(-1)
-        self.beam_eps_b.fill(0)
-        self.beam_theta.fill(0)
         self.sample_broken.fill(0)
         self.sample_bad.fill(0)
         self.max_criterion[None] = 0
@@ -597,10 +594,8 @@ class Engine:
             i, j = self.beam_i[b], self.beam_j[b]
             _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q_corrected[i], self.q_corrected[j],
                                                     self.beam_l0[b], eps)
-            crit, eps_b = breaking_criterion(ell, l, th_i, th_j, self.beam_inv_eps_th2[b],
-                                             self.beam_inv_theta_th[b], self.tension_only)
-            self.beam_eps_b[b] = eps_b
-            self.beam_theta[b] = ti.max(ti.abs(th_i), ti.abs(th_j))
+            crit, _ = breaking_criterion(ell, l, th_i, th_j, self.beam_inv_eps_th2[b],
+                                         self.beam_inv_theta_th[b], self.tension_only)
             if crit >= 1.0:
                 self.beam_intact[b] = 0
                 self.beam_broken_at[b] = eps
