@@ -304,9 +304,9 @@ def test_checkpoint_resume_is_bit_identical(ti_f64, tmp_path, protocol):
 
 @pytest.mark.parametrize("delta", [0.0, 0.6])
 def test_doubled_time_step_moves_the_breaks_by_a_few_steps(ti_f64, delta):
-    """The paper recipe's dt = 4e-6 s (render/paper.toml) against the default 2e-6 s: the
-    same beams break, at the same onset to one step, and the k-th break of one run lies
-    within a strain of 2e-5 (10 steps at 2e-6 s) of the other's k-th for 90 % of the
+    """The paper recipe's dt = 4e-6 s (render/paper.toml) against the default 2e-6 s: as
+    many beams break (to 2 %), the onset is the same to one step, and the k-th break of one
+    run lies within a strain of 2e-5 (10 steps at 2e-6 s) of the other's k-th for 90 % of the
     breaks (measured on seeds 0-5: 95 % within 1.4e-5 but for one seed at delta = 0.6,
     whose later breaks drift by up to 4.5e-4; at L = 12 some runs branch further, which
     the L = 40 and L = 80 studies in the README show is statistically invisible)."""
