@@ -25,9 +25,8 @@ from taichi_shrink.runfile import read_run
 
 def observables(path: Path, strains: list[float]) -> dict[str, float]:
     run = read_run(path, snapshots=False)
-    obs = RunObservables(strains=strains).compute(run)
-    full = RunObservables().compute(run)
-    out = {"eps_k": obs.onset_strain, "eps_c": full.critical_strain, "max M2/M1": full.max_M2_over_M1}
+    obs = RunObservables(strains=strains).compute(run)   # ε_k, ε_c, the maximum: exact, not on the grid
+    out = {"eps_k": obs.onset_strain, "eps_c": obs.critical_strain, "max M2/M1": obs.max_M2_over_M1}
     out.update({f"n_b({e:g})": float(v) for e, v in zip(strains, obs.broken_fraction)})
     return out
 

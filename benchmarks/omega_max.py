@@ -16,10 +16,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 import reference as ref  # noqa: E402
@@ -27,16 +23,6 @@ import reference as ref  # noqa: E402
 from taichi_shrink.engine.model import SampleSpec, assemble  # noqa: E402
 from taichi_shrink.lattice import build_lattice, draw_thresholds  # noqa: E402
 from taichi_shrink.params import Params  # noqa: E402
-
-
-def omega_max_exact(lat, p: Params) -> float:
-    """Largest omega [rad/s] of K v = omega^2 M v on the free polygons (scipy eigsh)."""
-    layer = ref.RefLayer.from_lattice(lat, p)
-    free = np.repeat(layer.free, 3)
-    m = np.stack([layer.mass, layer.mass, layer.J], 1).ravel()[free]
-    s = sp.diags(1.0 / np.sqrt(m))
-    A = s @ ref.stiffness_matrix(layer)[free][:, free] @ s
-    return float(np.sqrt(spla.eigsh(A, k=1, which="LA", return_eigenvectors=False)[0]))
 
 
 def main() -> None:
@@ -53,7 +39,7 @@ def main() -> None:
         for seed in (int(x) for x in args.seeds.split(",")):
             p = Params(L=L, seed=seed)
             lat = build_lattice(p)
-            w = omega_max_exact(lat, p)
+            w, _ = ref.stiffest_mode(ref.RefLayer.from_lattice(lat, p))
             eps_th, theta_th = draw_thresholds(lat.n_beams, p)
             bound = assemble([SampleSpec(p, lat, eps_th, theta_th)]).omega_max()
             cells = [f"{w * dt:.3f}, {bound * dt:.3f}" for dt in dts]

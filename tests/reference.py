@@ -388,6 +388,26 @@ def shrinkage_load(layer: RefLayer, intact=None) -> np.ndarray:
     return F
 
 
+def stiffest_mode(layer: RefLayer, dense: bool = False) -> tuple[float, np.ndarray]:
+    """The highest angular frequency omega_max [rad/s] of K v = omega^2 M v on the free
+    polygons (K: :func:`stiffness_matrix`, M = diag(m, m, J)) and its mode, (N, 3) with
+    zeros on the fixed polygons, M-normalised. ``dense``: numpy's eigh (small layers),
+    else scipy's eigsh (the largest eigenvalue only)."""
+    free = np.repeat(layer.free, 3)
+    s = 1.0 / np.sqrt(np.stack([layer.mass, layer.mass, layer.J], 1).ravel()[free])
+    K = stiffness_matrix(layer)[free][:, free]
+    if dense:
+        w2, vecs = np.linalg.eigh(s[:, None] * K.toarray() * s[None, :])
+        w2, vec = w2[-1], vecs[:, -1]
+    else:
+        S = sp.diags(s)
+        w2, vecs = spla.eigsh(S @ K @ S, k=1, which="LA")
+        w2, vec = w2[0], vecs[:, 0]
+    mode = np.zeros(3 * layer.n)
+    mode[free] = s * vec
+    return math.sqrt(w2), mode.reshape(-1, 3)
+
+
 def static_solve(layer: RefLayer, load: np.ndarray, intact=None) -> np.ndarray:
     """Displacements (N, 3) of K u = load on the free polygons (boundary fixed at 0)."""
     K = stiffness_matrix(layer, intact)

@@ -69,17 +69,9 @@ def _top_mode_error(omega_dt: float, periods: float = 2.0, L: int = 10) -> float
     p = Params(L=L, seed=1, contacts=False)
     lat = build_lattice(p)
     layer = ref.RefLayer.from_lattice(lat, p)
-    free = np.repeat(layer.free, 3)
-    m = np.stack([layer.mass, layer.mass, layer.J], 1).ravel()[free]
-    K = ref.stiffness_matrix(layer).toarray()[np.ix_(free, free)]
-    s = 1.0 / np.sqrt(m)
-    w2, vecs = np.linalg.eigh(s[:, None] * K * s[None, :])
-    w = math.sqrt(w2[-1])
+    w, mode = ref.stiffest_mode(layer, dense=True)
     dt = omega_dt / w
-    mode = np.zeros(3 * layer.n)
-    mode[free] = s * vecs[:, -1]
-    amp = 1e-8 / np.abs(mode).max()        # 1e-8 cm (rad): linear to ~1e-8
-    mode = (amp * mode).reshape(-1, 3)
+    mode *= 1e-8 / np.abs(mode).max()      # 1e-8 cm (rad): linear to ~1e-8
 
     eps_th, theta_th = draw_thresholds(lat.n_beams, p)
     eng = Engine(assemble([SampleSpec(p, lat, eps_th, theta_th)]), dt, "gear5", contacts=False, serial=True)

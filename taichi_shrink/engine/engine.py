@@ -594,8 +594,8 @@ class Engine:
             i, j = self.beam_i[b], self.beam_j[b]
             _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q_corrected[i], self.q_corrected[j],
                                                     self.beam_l0[b], eps)
-            crit, _ = breaking_criterion(ell, l, th_i, th_j, self.beam_inv_eps_th2[b],
-                                         self.beam_inv_theta_th[b], self.tension_only)
+            crit = breaking_criterion(ell, l, th_i, th_j, self.beam_inv_eps_th2[b],
+                                      self.beam_inv_theta_th[b], self.tension_only)
             if crit >= 1.0:
                 self.beam_intact[b] = 0
                 self.beam_broken_at[b] = eps

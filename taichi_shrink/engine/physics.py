@@ -78,12 +78,11 @@ def timoshenko_beam(n, ell, l, theta_i, theta_j, D_b, beta, d):
 def breaking_criterion(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, tension_only: ti.template()):
     """Left-hand side of the breaking rule (MODEL §4):
     (eps_b / eps_th)^2 + max(|Theta^i|, |Theta^j|) / Theta_th, with eps_b = (ell - l) / l;
-    with ``tension_only`` a compressed beam counts eps_b = 0. Returns (criterion, eps_b)."""
-    eps_b = (ell - l) / l
-    e = eps_b
+    with ``tension_only`` a compressed beam counts eps_b = 0."""
+    e = (ell - l) / l
     if ti.static(tension_only):
-        e = ti.max(eps_b, 0.0)
-    return e * e * inv_eps_th2 + ti.max(ti.abs(theta_i), ti.abs(theta_j)) * inv_theta_th, eps_b
+        e = ti.max(e, 0.0)
+    return e * e * inv_eps_th2 + ti.max(ti.abs(theta_i), ti.abs(theta_j)) * inv_theta_th
 
 
 @ti.func
