@@ -2,7 +2,7 @@
 ratio is what an optimisation gained (this host's speed drifts by tens of per cent within
 minutes, so only interleaved timings compare).
 
-    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|run|movie|sweep|render|lattice] [--rounds 3]
+    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|bench|run|movie|sweep|render|lattice] [--rounds 3]
 
 BASE and NEW are git revisions (NEW: the working tree when omitted); each is checked out
 into a temporary worktree and imported from there (``PYTHONPATH``), one child process per
@@ -11,6 +11,8 @@ timing, BASE and NEW alternating.
 - ``late-step`` (default): the team kernel's time per step on an L = 80 layer loaded by a
   real run (δ = ``--delta``, to strain ``--late``; the state is made once, by NEW, and
   loaded by both), ``--threads`` threads, 300 steps per launch, the median of 5 launches.
+- ``bench``: ``taichi-shrink bench --L L --threads T`` (``--L``, ``--threads``), its
+  M beam-steps/s (higher is faster).
 - ``run``: one run of the sweep protocol, ``--L`` to strain 0.05 with ``--elastic-speedup
   10`` on one thread; the child's CPU time, Taichi start-up, lattice build and kernel
   compilation included. Round r runs seed ``--seed`` + r - 1 in both revisions: a new
@@ -103,6 +105,15 @@ elif args["what"] == "movie":
         sim.run(observers=[live])
         wall = time.perf_counter() - t0
     print(json.dumps({"value": wall, "unit": "s per run with a movie"}))
+elif args["what"] == "bench":
+    import subprocess, tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([sys.executable, "-m", "taichi_shrink", "bench", "--L", str(args["L"]),
+                        "--threads", str(args["threads"]), "--json", f"{tmp}/b.json"],
+                       check=True, capture_output=True)
+        with open(f"{tmp}/b.json") as fh:
+            r = json.load(fh)
+    print(json.dumps({"value": r["beam_steps_per_s"] / 1e6, "unit": "M beam-steps/s"}))
 elif args["what"] == "lattice":
     from taichi_shrink.lattice import build_lattice
     build_lattice(Params(L=8, seed=0))                  # imports and first calls
@@ -169,12 +180,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("base")
     ap.add_argument("new", nargs="?", help="default: the working tree")
-    ap.add_argument("--what", choices=("late-step", "run", "movie", "sweep", "render", "lattice"), default="late-step")
+    ap.add_argument("--what", choices=("late-step", "bench", "run", "movie", "sweep", "render", "lattice"), default="late-step")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=1, help="late-step: team threads")
+    ap.add_argument("--threads", type=int, default=1, help="late-step, bench: team threads")
     ap.add_argument("--delta", type=float, default=0.6)
     ap.add_argument("--late", type=float, default=0.045, help="late-step: strain of the state")
-    ap.add_argument("--L", type=int, default=80, help="run, movie, sweep, lattice, render: lattice size")
+    ap.add_argument("--L", type=int, default=80, help="bench, run, movie, sweep, lattice, render: lattice size")
     ap.add_argument("--seed", type=int, default=0, help="run, sweep: the first round's seed")
     ap.add_argument("--samples", type=int, default=3, help="sweep: samples per delta")
     args = ap.parse_args(argv)

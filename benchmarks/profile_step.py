@@ -12,7 +12,8 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
   thread), minus the launch cost of an empty serial kernel measured the same way; the
   per-step cost of each is the time per launch.
 - *team kernel*: ``Engine.advance`` over ``--steps`` steps in one launch, with 1 and
-  with 2 threads: the step as it runs (breaking checks merged into the beam pass).
+  with 2 threads: the step as it runs (breaking checks merged into the beam pass; the
+  wavefront kernel for layers that run it, ``Engine.wave_plan``).
 - *contacts off*: the team kernel on the same layer built with ``contacts=False``
   (the difference to the rows above is the contacts' share; the cracks differ slightly).
 - ``--late STRAIN``: the layer is instead loaded by a real run to that strain, as late in
@@ -161,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     for params, what in ((None, f"({args.steps} steps per launch)"), (p_free, "contacts off")):
         for team in (1, 2):
             t = team_step(team, params)
-            label = f"team kernel, {team} thread{'s' if team > 1 else ''}"
+            kernel = "wavefront kernel" if sim.engine.wave else "team kernel"
+            label = f"{kernel}, {team} thread{'s' if team > 1 else ''}"
             out(f"| {label}{',' if params is not None else ''} {what} | {t * 1e6:.1f} | {nb / t / 1e6:.1f} |")
     out()
 

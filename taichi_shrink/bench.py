@@ -34,7 +34,8 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", choices=("f64", "f32"), default="f64")
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--mode", choices=("auto", "serial", "parallel"), default="auto",
-                   help="serial: the team kernel (a chunk of steps per launch, shared by the threads); "
+                   help="serial: the team kernel (a chunk of steps per launch, shared by the threads; "
+                        "the wavefront kernel for layers of 65,536 polygons or more); "
                         "parallel: one launch per kernel per step (Engine.step); auto: team on the CPU")
     p.add_argument("--strain-ratio", type=float, default=0.8,
                    help="imposed strain in units of eps_th (0.8: breaking active; 0.3: elastic, no breaks)")
@@ -83,7 +84,7 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
     broken = int(eng.broken_counts().sum())
     nb = sim.model.n_beams
     out = {"L": L, "batch": batch, "strain": eps, "threads": threads or os.cpu_count(), "precision": precision,
-           "arch": arch, "mode": "team" if eng.serial else "step", "team": eng.team if eng.serial else 0,
+           "arch": arch, "mode": ("wavefront" if eng.wave else "team") if eng.serial else "step", "team": eng.team if eng.serial else 0,
            "polygons": sim.model.n_polygons,
            "beams": nb, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
            "beam_steps_per_s": steps * nb / wall, "broken_beams": broken,

@@ -19,7 +19,9 @@ the sums do not depend on the number of threads.
 kernel per step: the straightforward path, and the one for CUDA) or in the *team kernel*
 (:meth:`Engine._advance_team`, CPU): one launch for the whole chunk, the same per-element
 functions in two passes per step, shared by a team of threads that wait for each other at
-a spin barrier. Both give the same numbers bit for bit (tested).
+a spin barrier; for large layers (:meth:`Engine.wave_plan`) the *wavefront kernel*
+(:meth:`Engine._advance_wave`), which sweeps several steps through the layer together.
+All give the same numbers bit for bit (tested).
 """
 
 
@@ -41,6 +43,12 @@ TEAM_MAX = 8
 #: Taichi's CPU backend hands a parallel range-for out in blocks of at least 512
 #: iterations: the team kernel's loop gives each thread its own block
 TEAM_SPREAD = 512
+#: the wavefront kernel: polygons of a block, and steps swept through the layer together
+WAVE_BLOCK = 64
+WAVE_DEPTH = 4
+#: the wavefront kernel runs for layers of at least this many polygons (L >= 256; at
+#: L = 80 and 160 it was slower than the team kernel, benchmarks/OPTIMISATION.md 43)
+WAVE_MIN_POLYGONS = 1 << 16
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
 
@@ -110,6 +118,9 @@ class Engine:
         self.polygon_vert_offset = ti.field(ti.i32, N + 1)
         self.polygon_vert_rel = ti.field(vec2, capacity(V))
         self.polygon_beam_offset = ti.field(ti.i32, N + 1)
+        #: beams b with beam_i[b] == p are polygon_first_beam[p] ... polygon_first_beam[p+1]-1
+        #: (beams are sorted by their first polygon, i < j): the wavefront kernel's blocks
+        self.polygon_first_beam = ti.field(ti.i32, N + 1)
         self.beam_i = ti.field(ti.i32, Bc)
         self.beam_j = ti.field(ti.i32, Bc)
         self.beam_sample = ti.field(ti.i32, Bc)
@@ -151,6 +162,8 @@ class Engine:
         self.team_bounds = ti.field(ti.i32, (2, TEAM_MAX + 1))
         #: (2,) i32, the number of polygons and of beams: the kernels' loop bounds
         self.size = ti.field(ti.i32, 2)
+        #: blocks between two steps in flight in the wavefront kernel (see wave_plan)
+        self.wave_lag = ti.field(ti.i32, ())
         self._shape = self._shape_of((N, B, V, S))
         # on the CPU a parallel loop costs ~0.1 ms to launch here, and a sleeping thread
         # ~1 ms to wake: the team kernel pays that once per chunk of steps, at every size
@@ -213,13 +226,44 @@ class Engine:
         self.n_beams = B
         self.n_polygons = N
         self.size.from_numpy(np.array([N, B], np.int32))
+        first = self.first_beams(model)
+        self.polygon_first_beam.from_numpy(first)
         # the polygons and the beams in `team` equal shares, one per team thread
         bounds = np.zeros((2, TEAM_MAX + 1), np.int32)
         for row, count in enumerate((N, B)):
             bounds[row, :self.team + 1] = [count * w // self.team for w in range(self.team + 1)]
         self.team_bounds.from_numpy(bounds)
+        lag, self.wave = self.wave_plan(model)
+        self.wave_lag[None] = lag
         self._upload()
         self.reset()
+
+    @staticmethod
+    def first_beams(model: Model) -> np.ndarray:
+        """(N + 1,) i32: polygon p's own beams, those whose first polygon it is, are
+        first[p] ... first[p + 1] - 1. Raises ValueError unless every beam has i < j and
+        the beams are sorted by i (as :func:`~taichi_shrink.engine.model.assemble` makes
+        them)."""
+        bi, bj = np.asarray(model.beam_i), np.asarray(model.beam_j)
+        if np.any(bi >= bj) or np.any(np.diff(bi) < 0):
+            raise ValueError("the model's beams must have i < j and be sorted by i")
+        return np.searchsorted(bi, np.arange(model.n_polygons + 1), side="left").astype(np.int32)
+
+    @staticmethod
+    def wave_plan(model: Model) -> tuple[int, bool]:
+        """The wavefront kernel's lag g [blocks] and whether it runs for this layer.
+
+        Beams reach at most H = max(j - i) polygons ahead (one row of the seed grid and
+        a bit), so a block of WAVE_BLOCK polygons at step n touches the polygons up to
+        H past its end: step n may work on block c once step n - 1 is g = 1 + ceil(H /
+        WAVE_BLOCK) blocks ahead, and the two blocks then touch disjoint polygons. It
+        runs for layers of WAVE_MIN_POLYGONS or more with at least WAVE_DEPTH * g blocks
+        (the sweep of the step WAVE_DEPTH later starts behind that of the last step)."""
+        bi, bj = np.asarray(model.beam_i), np.asarray(model.beam_j)
+        reach = int((bj - bi).max()) if len(bi) else 0
+        lag = 1 + -(-reach // WAVE_BLOCK)
+        blocks = -(-model.n_polygons // WAVE_BLOCK)
+        return lag, blocks >= WAVE_DEPTH * lag and model.n_polygons >= WAVE_MIN_POLYGONS
 
     @staticmethod
     def _team_size(team: int | None) -> int:
@@ -298,7 +342,10 @@ class Engine:
             return
         if self.serial:
             self.team_arrived[None] = 0
-            self._advance_team(n0, count, eps_per_step, eps_base)
+            if self.wave:
+                self._advance_wave(n0, count, eps_per_step, eps_base)
+            else:
+                self._advance_team(n0, count, eps_per_step, eps_base)
             if self.team_stuck[None]:
                 self.team_stuck[None] = 0
                 raise RuntimeError(
@@ -349,11 +396,7 @@ class Engine:
                     ok = self.team_barrier()
                     if ok:
                         for p in range(p_lo, p_hi):
-                            self.gather_polygon(p)
-                            self.integrate_polygon(p)
-                            self.q_corrected[p] = self.q[0][p]
-                            if k + 1 < count:
-                                self.predict_polygon(p)   # of step n + 1
+                            self.advance_polygon(p, k + 1 < count)
                         ok = self.team_barrier()
                     k += 1
                 if ok:                             # breaking check of the last step
@@ -363,6 +406,86 @@ class Engine:
                     for b in range(b_lo, b_hi):
                         crit = ti.max(crit, self.check_beam(b, eps_last, n_last))
                     ti.atomic_max(self.max_criterion[None], crit)
+
+    @ti.kernel
+    def _advance_wave(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
+        """``count`` time steps in one launch, swept through the layer as a wavefront of
+        WAVE_DEPTH steps: while step n works on block c (of WAVE_BLOCK polygons), step
+        n - 1 works on block c + g, step n - 2 on c + 2 g, ... (g: :meth:`wave_plan`),
+        and the step WAVE_DEPTH later starts at the bottom of the layer as step n leaves
+        its top. Step m of the chunk (m = k D + s, D = WAVE_DEPTH) works on block c at
+        sweep position c + s g + k B (B blocks; B >= D g). A block is the team kernel's
+        pass on it: its own beams (breaking check of the step before, force or contact),
+        then its polygons (gather, correct, predict). The blocks of one sweep position
+        touch disjoint polygons, each older step's block ahead of the newer ones'; team
+        thread w does steps s with s T / D = w, so a block stays in one core's cache
+        over D / T steps, and a barrier separates the positions. A layer too large for
+        the caches is read from memory about once per D / T steps instead of every
+        step. Every element is computed by the same functions, from the same values, as
+        in :meth:`step`."""
+        T = ti.static(self.team)
+        D = ti.static(WAVE_DEPTH)
+        for t in range(T * ti.static(TEAM_SPREAD)):
+            if t % ti.static(TEAM_SPREAD) == 0:
+                w = t // ti.static(TEAM_SPREAD)
+                p_lo, p_hi = self.team_range(w, ti.static(0))
+                b_lo, b_hi = self.team_range(w, ti.static(1))
+                blocks = (self.size[0] + ti.static(WAVE_BLOCK) - 1) // ti.static(WAVE_BLOCK)
+                g = self.wave_lag[None]
+                for p in range(p_lo, p_hi):
+                    self.predict_polygon(p)
+                ok = self.team_barrier()
+                crit = ti.cast(0.0, self.max_criterion.dtype)
+                last = count - 1                       # the last step: it ends at position end - 1
+                end = blocks + (last % D) * g + (last // D) * blocks
+                pos = 0
+                while pos < end and ok:
+                    for s in range(D):
+                        if s * T // D == w and pos >= s * g:
+                            m = ((pos - s * g) // blocks) * D + s   # step m of the chunk
+                            c = (pos - s * g) % blocks               # at block c
+                            if m < count:
+                                crit = ti.max(crit, self.advance_block(c, m, n0, count,
+                                                                       eps_per_step, eps_base))
+                    ok = self.team_barrier()
+                    pos += 1
+                ti.atomic_max(self.max_criterion[None], crit)
+                if ok:                             # breaking check of the last step
+                    n_last = n0 + count
+                    eps_last = eps_base + ti.f64(n_last) * eps_per_step
+                    crit = ti.cast(0.0, self.max_criterion.dtype)
+                    for b in range(b_lo, b_hi):
+                        crit = ti.max(crit, self.check_beam(b, eps_last, n_last))
+                    ti.atomic_max(self.max_criterion[None], crit)
+
+    @ti.func
+    def advance_block(self, c, m, n0, count, eps_per_step, eps_base):
+        """Step n0 + 1 + m of the wavefront kernel on block c: its own beams, then its
+        polygons. Returns the largest breaking criterion of the step before."""
+        n = n0 + 1 + m
+        eps = eps_base + ti.f64(n) * eps_per_step
+        eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
+        lo = c * ti.static(WAVE_BLOCK)
+        hi = ti.min(lo + ti.static(WAVE_BLOCK), self.size[0])
+        crit = ti.cast(0.0, self.max_criterion.dtype)
+        for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
+            if m > 0:                              # breaking check of step n - 1
+                crit = ti.max(crit, self.check_beam(b, eps_prev, n - 1))
+            self.beam_force(b, eps)                # intact beams (zero for broken ones)
+            if ti.static(self.contacts):
+                self.contact_force(b)              # broken beams
+        for p in range(lo, hi):
+            self.advance_polygon(p, m + 1 < count)
+        return crit
+
+    @ti.func
+    def advance_polygon(self, p, predict_next):
+        """The team kernel's polygon work of a step: gather, correct, keep the corrected
+        position for the breaking check, predict the next step (when there is one)."""
+        self.integrate_polygon(p, self.gather_polygon(p))
+        self.q_corrected[p] = self.q[0][p]
+        if predict_next:
+            self.predict_polygon(p)
 
     @ti.func
     def team_range(self, w, what: ti.template()):
@@ -415,14 +538,14 @@ class Engine:
         """Each polygon sums its beams (in beam order), substrate spring and damping."""
         ti.loop_config(serialize=self.serial)
         for p in range(self.size[0]):
-            self.gather_polygon(p)
+            self.polygon_force[p] = self.gather_polygon(p)
 
     @ti.kernel
     def integrate(self):
         """Gear corrector, or the second Verlet half kick; fixed polygons stay put."""
         ti.loop_config(serialize=self.serial)
         for p in range(self.size[0]):
-            self.integrate_polygon(p)
+            self.integrate_polygon(p, self.polygon_force[p])
             self.q_corrected[p] = self.q[0][p]
 
     @ti.kernel
@@ -558,17 +681,18 @@ class Engine:
 
     @ti.func
     def gather_polygon(self, p):
+        """The total force and torque on polygon p: its beams' slots in order, substrate,
+        damping."""
         f = ti.Vector([0.0, 0.0, 0.0])
         for k in range(self.polygon_beam_offset[p], self.polygon_beam_offset[p + 1]):
             f += self.slot_force[k]
         f += self.substrate_force(p, self.q[0][p])
         f += self.damping_force(p, self.q[1][p] * self.inv_dt)
-        self.polygon_force[p] = f
+        return f
 
     @ti.func
-    def integrate_polygon(self, p):
+    def integrate_polygon(self, p, f):
         if self.polygon_free[p]:
-            f = self.polygon_force[p]
             a = ti.Vector([f[0] / self.polygon_mass[p], f[1] / self.polygon_mass[p],
                            f[2] / self.polygon_inertia[p]])
             q2_new = a * self.half_dt2

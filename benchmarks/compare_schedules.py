@@ -1,0 +1,84 @@
+"""The wavefront kernel against the team kernel, in one process on the same layer state:
+their launches alternate (the order flipped every round), so a slow spell of the shared
+machine hits both alike; prints the median throughput of each and the median and
+quartiles of the per-round ratio.
+
+    python benchmarks/compare_schedules.py [--L 80,160,320] [--threads 2] [--rounds 16] [--beam-steps 4e6]
+
+The layer is loaded like ``taichi-shrink bench`` does (a sudden strain of 0.8 eps_th and
+500 steps, so that beams break and cracks are open); each launch runs about
+``--beam-steps`` beam-steps (a multiple of WAVE_DEPTH steps). Both engines must end in
+the same state, bit for bit, which is checked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--L", default="80,160,320")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=16)
+    ap.add_argument("--beam-steps", type=float, default=4e6)
+    args = ap.parse_args(argv)
+
+    import taichi as ti
+
+    import taichi_shrink
+    from taichi_shrink.engine import Engine
+    from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.params import Params
+    from taichi_shrink.simulation import Simulation
+
+    taichi_shrink.init(threads=args.threads)
+    print("| L | wavefront by default | wavefront [M beam-steps/s] | team kernel | "
+          "wavefront / team, median (quartiles) | wavefront faster |")
+    print("|---:|:---:|---:|---:|---:|---:|")
+    for L in (int(x) for x in args.L.split(",")):
+        p = Params(L=L, seed=0)
+        eps = 0.8 * p.eps_th
+        sim = Simulation([p], serial=True, team=args.threads)
+        default = sim.engine.wave
+        lag, _ = Engine.wave_plan(sim.model)
+        engines = {"wave": Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts,
+                                  serial=True, team=args.threads),
+                   "team": sim.engine}
+        blocks = -(-sim.model.n_polygons // engine_module.WAVE_BLOCK)
+        if blocks < engine_module.WAVE_DEPTH * lag:
+            print(f"| {L} | no | (too few blocks for the wavefront) | | | |")
+            continue
+        engines["wave"].wave, engines["team"].wave = True, False
+        for e in engines.values():
+            e.advance(0, 500, 0.0, eps)
+        B = sim.model.n_beams
+        depth = engine_module.WAVE_DEPTH
+        steps = max(depth, int(args.beam_steps / B) // depth * depth)
+        t: dict[str, list[float]] = {k: [] for k in engines}
+        n = 500
+        for r in range(args.rounds):
+            order = list(engines.items()) if r % 2 == 0 else list(reversed(engines.items()))
+            for k, e in order:
+                ti.sync()
+                t0 = time.perf_counter()
+                e.advance(n, steps, 0.0, eps)
+                ti.sync()
+                t[k].append(B * steps / (time.perf_counter() - t0) / 1e6)
+            n += steps
+        same = (np.array_equal(engines["wave"].get_q(0), engines["team"].get_q(0))
+                and np.array_equal(engines["wave"].beam_intact.to_numpy(), engines["team"].beam_intact.to_numpy()))
+        if not same:
+            raise SystemExit(f"L = {L}: the two kernels' states differ")
+        ratio = np.array(t["wave"]) / np.array(t["team"])
+        q1, q3 = np.quantile(ratio, [0.25, 0.75])
+        print(f"| {L} | {'yes' if default else 'no'} | {np.median(t['wave']):.1f} | {np.median(t['team']):.1f} | "
+              f"{np.median(ratio):.3f} ({q1:.3f}–{q3:.3f}) | {(ratio > 1).sum()} of {ratio.size} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
