@@ -208,10 +208,19 @@ def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, m
 
 
 def _wave_units(blocks: int, lag: int, depth: int, count: int):
-    """(position, step m, block c) of every block of a chunk of ``count`` steps in the
-    wavefront kernel: step m = k depth + s at block c, position c + s lag + k blocks."""
-    return [(c + (m % depth) * lag + (m // depth) * blocks, m, c)
-            for m in range(count) for c in range(blocks)]
+    """(position, step m, block c) of every block the wavefront kernel works on in a
+    chunk of ``count`` steps, as its loop finds them: at each sweep position, for each
+    s < depth, step m = k depth + s at block c, where position - s lag = k blocks + c."""
+    last = count - 1
+    end = blocks + (last % depth) * lag + (last // depth) * blocks
+    units = []
+    for pos in range(end):
+        for s in range(depth):
+            if pos >= s * lag:
+                m = ((pos - s * lag) // blocks) * depth + s
+                if m < count:
+                    units.append((pos, m, (pos - s * lag) % blocks))
+    return units
 
 
 @pytest.mark.parametrize("L, batch", [(24, 1), (40, 1), (16, 3)])
@@ -242,9 +251,11 @@ def test_wavefront_schedule_orders_every_shared_polygon(L, batch):
     for c in range(blocks):
         lo, hi = c * size, min((c + 1) * size, N)
         touched.append(set(range(lo, hi)) | set(bj[first[lo]:first[hi]].tolist()))
-    units = _wave_units(blocks, lag, depth, count=3 * depth + 1)
+    count = 3 * depth + 1
+    units = _wave_units(blocks, lag, depth, count)
     where = {(m, c): pos for pos, m, c in units}
-    assert len(set(where)) == len(units)                # every block of every step, once
+    assert len(where) == len(units)                     # every block of every step, once
+    assert set(where) == {(m, c) for m in range(count) for c in range(blocks)}
     for (m1, c1), pos1 in where.items():
         for (m2, c2), pos2 in where.items():
             if (m1, c1) < (m2, c2) and touched[c1] & touched[c2]:
