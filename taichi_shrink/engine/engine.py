@@ -79,11 +79,12 @@ class Engine:
     dt : time step [s].
     integrator : "gear5" or "verlet".
     tension_only, contacts : the switches of MODEL §3–4 (fixed when kernels compile).
-    serial : run chunks of steps in the team kernel (True) or each step as the named
-        kernels of :meth:`step` (False); default: the team kernel on the CPU, the named
+    serial : run chunks of steps in one launch (True: the team kernel, or the wavefront
+        kernel where :meth:`wave_plan` says so) or each step as the named kernels of
+        :meth:`step` (False); default: one launch per chunk on the CPU, the named
         kernels on CUDA.
-    team : threads of the team kernel; default the runtime's CPU threads, at most the
-        cores (1 on CUDA). Results do not depend on it.
+    team : threads of the team (and wavefront) kernel; default the runtime's CPU
+        threads, at most the cores (1 on CUDA). Results do not depend on it.
     """
 
     def __init__(self, model: Model, dt: float, integrator: str = "gear5",
