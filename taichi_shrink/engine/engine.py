@@ -254,8 +254,8 @@ class Engine:
     def wave_plan(model: Model) -> tuple[int, bool]:
         """The wavefront kernel's lag g [blocks] and whether it runs for this layer.
 
-        Beams reach at most H = max(j - i) polygons ahead (one row of the seed grid and
-        a bit), so a block of WAVE_BLOCK polygons at step n touches the polygons up to
+        Beams reach at most H = max(j - i) polygons ahead (up to two rows of the seed
+        grid: a cell can touch one two rows away), so a block of WAVE_BLOCK polygons at step n touches the polygons up to
         H past its end: step n may work on block c once step n - 1 is g = 1 + ceil(H /
         WAVE_BLOCK) blocks ahead, and the two blocks then touch disjoint polygons. It
         runs for layers of WAVE_MIN_POLYGONS or more with at least WAVE_DEPTH * g blocks
