@@ -4,6 +4,14 @@ size alike), with the median beam-steps/s per size and its ratio to the mean of 
 medians.
 
     python benchmarks/bench_scaling.py [--sizes 20,40,80,160,320] [--rounds 3] [--threads 2]
+    python benchmarks/bench_scaling.py --in-process [--rounds 12]
+
+``--in-process``: all the sizes in one process instead, each layer loaded as ``bench``
+loads it (a sudden strain of 0.8 eps_th and 500 steps), and their launches alternated
+(about ``--beam-steps`` beam-steps each, the order reversed every round), so that the
+machine's drift, which moves one size's separate runs by tens of per cent, hits all
+sizes within seconds of each other; prints each size's median and the median and
+quartiles of its per-round ratio to the fastest size's.
 """
 
 from __future__ import annotations
@@ -14,6 +22,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 
@@ -24,13 +33,56 @@ def bench(L: int, threads: int) -> float:
         return json.loads(Path(f.name).read_text())["beam_steps_per_s"]
 
 
+def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float) -> None:
+    import numpy as np
+    import taichi as ti
+
+    import taichi_shrink
+    from taichi_shrink.params import Params
+    from taichi_shrink.simulation import Simulation
+
+    taichi_shrink.init(threads=threads)
+    sims = {}
+    for L in sizes:
+        p = Params(L=L, seed=0)
+        sim = Simulation([p], serial=True, team=threads)
+        eps = 0.8 * p.eps_th
+        sim.engine.advance(0, 500, 0.0, eps)
+        sims[L] = [sim, 500, eps, max(4, int(beam_steps / sim.model.n_beams) // 4 * 4)]
+    rates: dict[int, list[float]] = {L: [] for L in sizes}
+    for r in range(rounds):
+        for L in (sizes if r % 2 == 0 else sizes[::-1]):
+            sim, n, eps, steps = sims[L]
+            ti.sync()
+            t0 = time.perf_counter()
+            sim.engine.advance(n, steps, 0.0, eps)
+            ti.sync()
+            rates[L].append(sim.model.n_beams * steps / (time.perf_counter() - t0))
+            sims[L][1] = n + steps
+    med = {L: float(np.median(v)) for L, v in rates.items()}
+    top = max(med, key=med.get)
+    print(f"| L | kernel | median (M beam-steps/s) | per-round ratio to L = {top}: median (quartiles) |")
+    print("|---|---|---|---|")
+    for L in sizes:
+        ratio = np.array(rates[L]) / np.array(rates[top])
+        q1, q3 = np.quantile(ratio, [0.25, 0.75])
+        kernel = "wavefront" if sims[L][0].engine.wave else "team"
+        print(f"| {L} | {kernel} | {med[L] / 1e6:.1f} | {np.median(ratio):.3f} ({q1:.3f}–{q3:.3f}) |")
+    print(f"\nfastest / slowest median: {max(med.values()) / min(med.values()):.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="20,40,80,160,320")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--in-process", action="store_true", help="all sizes in one process, launches alternated")
+    ap.add_argument("--beam-steps", type=float, default=4e6, help="--in-process: beam-steps per launch")
     args = ap.parse_args(argv)
     sizes = [int(x) for x in args.sizes.split(",")]
+    if args.in_process:
+        in_process(sizes, args.threads, args.rounds, args.beam_steps)
+        return 0
     runs: dict[int, list[float]] = {L: [] for L in sizes}
     for r in range(args.rounds):
         for L in sizes:
