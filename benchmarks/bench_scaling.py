@@ -4,7 +4,7 @@ size alike), with the median beam-steps/s per size and its ratio to the mean of 
 medians.
 
     python benchmarks/bench_scaling.py [--sizes 20,40,80,160,320] [--rounds 3] [--threads 2]
-    python benchmarks/bench_scaling.py --in-process [--rounds 12]
+    python benchmarks/bench_scaling.py --in-process [--rounds 12] [--precision f64|f32]
 
 ``--in-process``: all the sizes in one process instead, each layer loaded as ``bench``
 loads it (a sudden strain of 0.8 eps_th and 500 steps), and their launches alternated
@@ -33,7 +33,8 @@ def bench(L: int, threads: int) -> float:
         return json.loads(Path(f.name).read_text())["beam_steps_per_s"]
 
 
-def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float) -> None:
+def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
+               precision: str = "f64") -> None:
     import numpy as np
     import taichi as ti
 
@@ -41,10 +42,10 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float) -
     from taichi_shrink.params import Params
     from taichi_shrink.simulation import Simulation
 
-    taichi_shrink.init(threads=threads)
+    taichi_shrink.init(threads=threads, precision=precision)
     sims = {}
     for L in sizes:
-        p = Params(L=L, seed=0)
+        p = Params(L=L, seed=0, precision=precision)
         sim = Simulation([p], serial=True, team=threads)
         eps = 0.8 * p.eps_th
         sim.engine.advance(0, 500, 0.0, eps)
@@ -78,10 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--in-process", action="store_true", help="all sizes in one process, launches alternated")
     ap.add_argument("--beam-steps", type=float, default=4e6, help="--in-process: beam-steps per launch")
+    ap.add_argument("--precision", choices=("f64", "f32"), default="f64", help="--in-process: precision")
     args = ap.parse_args(argv)
     sizes = [int(x) for x in args.sizes.split(",")]
     if args.in_process:
-        in_process(sizes, args.threads, args.rounds, args.beam_steps)
+        in_process(sizes, args.threads, args.rounds, args.beam_steps, args.precision)
         return 0
     runs: dict[int, list[float]] = {L: [] for L in sizes}
     for r in range(args.rounds):
