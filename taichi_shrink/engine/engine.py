@@ -388,11 +388,7 @@ class Engine:
                     eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
                     crit = ti.cast(0.0, self.max_criterion.dtype)
                     for b in range(b_lo, b_hi):
-                        if k > 0:                  # breaking check of step n - 1
-                            crit = ti.max(crit, self.check_beam(b, eps_prev, n - 1))
-                        self.beam_force(b, eps)    # intact beams (zero for broken ones)
-                        if ti.static(self.contacts):
-                            self.contact_force(b)  # broken beams
+                        crit = ti.max(crit, self.beam_step(b, k > 0, n, eps, eps_prev))
                     ti.atomic_max(self.max_criterion[None], crit)
                     ok = self.team_barrier()
                     if ok:
@@ -401,12 +397,7 @@ class Engine:
                         ok = self.team_barrier()
                     k += 1
                 if ok:                             # breaking check of the last step
-                    n_last = n0 + count
-                    eps_last = eps_base + ti.f64(n_last) * eps_per_step
-                    crit = ti.cast(0.0, self.max_criterion.dtype)
-                    for b in range(b_lo, b_hi):
-                        crit = ti.max(crit, self.check_beam(b, eps_last, n_last))
-                    ti.atomic_max(self.max_criterion[None], crit)
+                    self.check_last_step(b_lo, b_hi, n0 + count, eps_per_step, eps_base)
 
     @ti.kernel
     def _advance_wave(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
@@ -452,12 +443,7 @@ class Engine:
                     pos += 1
                 ti.atomic_max(self.max_criterion[None], crit)
                 if ok:                             # breaking check of the last step
-                    n_last = n0 + count
-                    eps_last = eps_base + ti.f64(n_last) * eps_per_step
-                    crit = ti.cast(0.0, self.max_criterion.dtype)
-                    for b in range(b_lo, b_hi):
-                        crit = ti.max(crit, self.check_beam(b, eps_last, n_last))
-                    ti.atomic_max(self.max_criterion[None], crit)
+                    self.check_last_step(b_lo, b_hi, n0 + count, eps_per_step, eps_base)
 
     @ti.func
     def advance_block(self, c, m, n0, count, eps_per_step, eps_base):
@@ -470,14 +456,32 @@ class Engine:
         hi = ti.min(lo + ti.static(WAVE_BLOCK), self.size[0])
         crit = ti.cast(0.0, self.max_criterion.dtype)
         for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
-            if m > 0:                              # breaking check of step n - 1
-                crit = ti.max(crit, self.check_beam(b, eps_prev, n - 1))
-            self.beam_force(b, eps)                # intact beams (zero for broken ones)
-            if ti.static(self.contacts):
-                self.contact_force(b)              # broken beams
+            crit = ti.max(crit, self.beam_step(b, m > 0, n, eps, eps_prev))
         for p in range(lo, hi):
             self.advance_polygon(p, m + 1 < count)
         return crit
+
+    @ti.func
+    def beam_step(self, b, check_prev, n, eps, eps_prev):
+        """The one-launch kernels' beam work of step n: the breaking check of step n - 1
+        (when ``check_prev``; from q_corrected), then the beam's force, or its contact
+        once broken. Returns the check's criterion (0 without one)."""
+        crit = ti.cast(0.0, self.max_criterion.dtype)
+        if check_prev:
+            crit = self.check_beam(b, eps_prev, n - 1)
+        self.beam_force(b, eps)                    # intact beams (zero for broken ones)
+        if ti.static(self.contacts):
+            self.contact_force(b)                  # broken beams
+        return crit
+
+    @ti.func
+    def check_last_step(self, b_lo, b_hi, n_last, eps_per_step, eps_base):
+        """The breaking check of a launch's last step n_last for beams b_lo ... b_hi - 1."""
+        eps_last = eps_base + ti.f64(n_last) * eps_per_step
+        crit = ti.cast(0.0, self.max_criterion.dtype)
+        for b in range(b_lo, b_hi):
+            crit = ti.max(crit, self.check_beam(b, eps_last, n_last))
+        ti.atomic_max(self.max_criterion[None], crit)
 
     @ti.func
     def advance_polygon(self, p, predict_next):
