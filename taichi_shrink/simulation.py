@@ -430,6 +430,33 @@ class Simulation:
         return out
 
 
+#: engines of earlier simulate_batch calls in this Taichi runtime, newest first: a later
+#: call whose batch fits one (Engine.fits) runs on it instead of building and compiling a
+#: new engine, which saves about a second per call and the new engine's fields (Taichi
+#: frees fields only when the runtime restarts). The result is the same (Engine.load).
+_ENGINES: list[Engine] = []
+#: most engines kept
+ENGINES_KEPT = 4
+
+
+def _reusable_engine(p0: Params, counts: tuple[int, int, int, int], serial: bool | None,
+                     team: int | None) -> Engine | None:
+    """An engine of an earlier call that a batch of ``counts`` with ``p0``'s numerics
+    fits, or None; forgets the engines of an earlier Taichi runtime."""
+    _ENGINES[:] = [e for e in _ENGINES if e.alive()]
+    for e in _ENGINES:
+        if e.fits(counts, p0.dt, p0.integrator, p0.tension_only, p0.contacts, serial=serial, team=team):
+            return e
+    return None
+
+
+def _keep_engine(engine: Engine) -> None:
+    if engine in _ENGINES:
+        _ENGINES.remove(engine)
+    _ENGINES.insert(0, engine)
+    del _ENGINES[ENGINES_KEPT:]
+
+
 def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] | None = None, *,
                    observers: Iterable[Observer] = (), snapshot_at: Sequence[float] = (),
                    progress: bool = False, serial: bool | None = None,
@@ -439,6 +466,8 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
 
     ``checkpoint``, ``checkpoint_every`` (strain) and ``resume``: see :meth:`Simulation.run`;
     ``serial``, ``team``: see :class:`Simulation` (the result does not depend on them).
+    The batch runs on the engine of an earlier call where it fits (same field shapes and
+    numerics, same Taichi runtime), else on a new one; the result is the same.
     """
     outs = list(outs) if outs is not None else [None] * len(params)
     if len(outs) != len(params):
@@ -446,7 +475,13 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
     for o in outs:
         if o is not None:
             check_writable(o, "run file")
-    sim = Simulation(list(params), serial=serial, team=team)
+    params = list(params)
+    if not params:
+        raise ParameterError("a batch needs at least one sample")
+    lattices = [build_lattice(p) for p in params]
+    engine = _reusable_engine(params[0], Engine.counts_of(lattices), serial, team)
+    sim = Simulation(params, lattices, serial=serial, team=team, engine=engine)
+    _keep_engine(sim.engine)
     results = sim.run(observers=observers, snapshot_at=snapshot_at, progress=progress,
                       checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
     for r, o in zip(results, outs):

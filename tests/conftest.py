@@ -5,12 +5,13 @@ import os
 import pytest
 
 import taichi_shrink
+from workers import THREADS
 
 
 @pytest.fixture(scope="session")
 def ti_f64():
-    """Initialise Taichi (CPU, 2 threads, f64) for the whole test session."""
-    return taichi_shrink.init(arch="cpu", threads=2, precision="f64")
+    """Initialise Taichi (CPU, this worker's share of the cores, f64) for the whole test session."""
+    return taichi_shrink.init(arch="cpu", threads=THREADS, precision="f64")
 
 
 @pytest.fixture(scope="session", autouse=True)

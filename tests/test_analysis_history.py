@@ -12,6 +12,7 @@ from scipy.sparse.csgraph import connected_components
 from taichi_shrink.analysis import BeamNetwork, FragmentHistory, Fragments, strain_grid
 from taichi_shrink.analysis.synthetic import square_lattice_run, synthetic_run
 from taichi_shrink.params import Params
+from workers import THREADS
 
 
 # the hand-built sequence of test_analysis_fragments.py on the 5 x 5 square lattice
@@ -144,7 +145,7 @@ def _simulate_available() -> bool:
 def test_history_equals_fresh_count_at_every_event_real_run(tmp_path):
     """A real run of the Taichi engine: L = 12, delta = 0.5, up to strain 0.05."""
     import taichi_shrink
-    taichi_shrink.init(arch="cpu", threads=2)
+    taichi_shrink.init(arch="cpu", threads=THREADS)
     out = tmp_path / "real.h5"
     taichi_shrink.simulate(Params(L=12, delta=0.5, until=0.05, seed=3), out=str(out))
     net = BeamNetwork.from_run(out)

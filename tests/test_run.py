@@ -11,6 +11,7 @@ import pytest
 import taichi_shrink as ts
 from taichi_shrink import NumericalInstabilityError, Params
 from taichi_shrink.simulation import simulate, simulate_batch
+from workers import THREADS
 
 SMALL = dict(L=8, until=0.032, record_every=1e-3, strain_rate=1.0)
 
@@ -20,7 +21,7 @@ def _fresh_taichi(ti_f64):
     """A fresh Taichi runtime for every test: the kernels of the k-th Simulation of a
     runtime are the same from test to test, so Taichi's offline cache serves them instead
     of compiling every Simulation's anew (a cold-cache suite is dominated by compiling)."""
-    ts.init(arch="cpu", threads=2, precision="f64", force=True)
+    ts.init(arch="cpu", threads=THREADS, precision="f64", force=True)
     yield
 
 
@@ -130,8 +131,36 @@ def test_an_engine_reloaded_with_another_layer_runs_it_as_a_new_one_would(ti_f64
     counts = Engine.counts(b.model)
     assert Engine.counts_of(b.lattices) == counts              # the batch's counts before assembling it
     assert a.engine.fits(counts, second.dt, second.integrator, second.tension_only, second.contacts)
-    ts.init(arch="cpu", threads=2, precision="f64", force=True)   # drops the engine's fields
+    ts.init(arch="cpu", threads=THREADS, precision="f64", force=True)   # drops the engine's fields
     assert not a.engine.fits(counts, second.dt, second.integrator, second.tension_only, second.contacts)
+
+
+def test_simulate_runs_on_the_engine_of_an_earlier_call_that_fits(ti_f64):
+    """simulate() reuses the engine of an earlier call where the batch fits (same field
+    shapes, numerics and Taichi runtime), with the result a new engine gives; another
+    time step gets an engine of its own, and a restarted runtime forgets them all."""
+    from taichi_shrink import simulation as simulation_module
+    from taichi_shrink.simulation import Simulation
+    engines = simulation_module._ENGINES
+    first, second = (Params(L=12, until=0.03, strain_rate=2.0, delta=0.3, seed=s) for s in (0, 2))
+    simulate(first)
+    engine = engines[0]
+    reused = simulate(second)
+    assert engines[0] is engine                                   # second fits the first's engine
+    fresh = Simulation(second)
+    assert fresh.engine is not engine
+    rf = fresh.run()[0]
+    assert np.isfinite(rf.broken_at).sum() > 20                   # the first run left it cracked
+    np.testing.assert_array_equal(reused.broken_at, rf.broken_at)
+    np.testing.assert_array_equal(reused.data.beams["broken_step"], rf.data.beams["broken_step"])
+    np.testing.assert_array_equal(reused.data.history["kinetic_energy"], rf.data.history["kinetic_energy"])
+    simulate(Params(L=12, until=0.002, strain_rate=2.0, seed=0, dt=first.dt / 2))
+    assert engines[0] is not engine and engines[1] is engine     # another time step: another engine
+    simulate(first)
+    assert engines[0] is engine and len(engines) == 2
+    ts.init(arch="cpu", threads=THREADS, precision="f64", force=True)
+    simulate(first)
+    assert engine not in engines and len(engines) == 1
 
 
 def test_the_sampled_state_is_the_reference_kinematics(ti_f64):
@@ -176,6 +205,7 @@ def test_team_kernel_agrees_exactly_with_the_straightforward_step(ti_f64):
     barrier) against the straightforward one (Engine.step: six named kernels, one launch
     each), over a whole run with cracking: the same broken_at and breaking steps, bit
     for bit, in f64."""
+    ts.init(arch="cpu", threads=2, precision="f64", force=True)   # a team of 2 whatever THREADS is
     p = Params(L=8, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
     straight = simulate(p, serial=False)
     assert np.isfinite(straight.broken_at).sum() > 20           # a real crack pattern

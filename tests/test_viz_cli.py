@@ -12,13 +12,14 @@ from taichi_shrink.lattice import build_lattice
 from taichi_shrink.params import Params
 from taichi_shrink.runfile import RunData, write_run
 from taichi_shrink.viz.cli import add_render_arguments, cmd_render, lattice_from_run, parse_strains
+from workers import THREADS
 
 L = 6
 
 
 @pytest.fixture(scope="module")
 def ti_cpu():
-    return runtime.init(arch="cpu", threads=2, precision="f64")
+    return runtime.init(arch="cpu", threads=THREADS, precision="f64")
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from taichi_shrink.errors import ParameterError
 from taichi_shrink.lattice import build_lattice
 from taichi_shrink.params import Params
 from taichi_shrink.viz.palette import COLORS, strain_colors
+from workers import THREADS
 
 L = 8
 EPS_TH = 0.03
@@ -16,7 +17,7 @@ EPS_TH = 0.03
 
 @pytest.fixture(scope="module")
 def ti_cpu():
-    return runtime.init(arch="cpu", threads=2, precision="f64")
+    return runtime.init(arch="cpu", threads=THREADS, precision="f64")
 
 
 @pytest.fixture(scope="module")

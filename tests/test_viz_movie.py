@@ -16,11 +16,12 @@ from taichi_shrink.lattice import build_lattice
 from taichi_shrink.params import Params
 from taichi_shrink.viz.movie import LiveOutput, MovieWriter, snapshot_name, write_png
 from taichi_shrink.viz.yuv import rgb_to_yuv420p, rgb_to_yuv420p_numpy, yuv420p_size
+from workers import THREADS
 
 
 @pytest.fixture(scope="module")
 def ti_cpu():
-    return runtime.init(arch="cpu", threads=2, precision="f64")
+    return runtime.init(arch="cpu", threads=THREADS, precision="f64")
 
 
 @pytest.fixture(scope="module")

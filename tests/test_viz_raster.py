@@ -8,11 +8,12 @@ import taichi_shrink.runtime as runtime
 from taichi_shrink.errors import ParameterError
 from taichi_shrink.lattice import build_lattice
 from taichi_shrink.params import Params
+from workers import THREADS
 
 
 @pytest.fixture(scope="module")
 def ti_cpu():
-    return runtime.init(arch="cpu", threads=2, precision="f64")
+    return runtime.init(arch="cpu", threads=THREADS, precision="f64")
 
 
 @pytest.fixture(scope="module")

@@ -7,13 +7,14 @@ import pytest
 import taichi_shrink as ts
 from taichi_shrink import Params
 from taichi_shrink.simulation import simulate
+from workers import THREADS
 
 
 @pytest.fixture(autouse=True)
 def _fresh_taichi(ti_f64):
     """A fresh Taichi runtime for every test, as in test_run.py (kernels served by
     Taichi's offline cache instead of compiled anew)."""
-    ts.init(arch="cpu", threads=2, precision="f64", force=True)
+    ts.init(arch="cpu", threads=THREADS, precision="f64", force=True)
     yield
 
 
@@ -25,6 +26,7 @@ def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, m
     from taichi_shrink.engine import engine as engine_module
     from taichi_shrink.simulation import Simulation
 
+    ts.init(arch="cpu", threads=max(THREADS, team), precision="f64", force=True)
     monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", 0)
     p = Params(L=24, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
     straight = simulate(p, serial=False)

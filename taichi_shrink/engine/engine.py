@@ -176,6 +176,13 @@ class Engine:
         self.team = self._team_size(team)     # the team kernel compiles for this many threads
         self.load(model)
 
+    def alive(self) -> bool:
+        """Whether this engine's fields still exist: the Taichi runtime it was built in is
+        the current one (a restart, :func:`taichi_shrink.init` with other settings or
+        ``force``, drops them)."""
+        from ..runtime import current
+        return current() is self._runtime
+
     def fits(self, counts: tuple[int, int, int, int], dt: float, integrator: str = "gear5",
              tension_only: bool = True, contacts: bool = True, serial: bool | None = None,
              team: int | None = None) -> bool:
@@ -187,7 +194,7 @@ class Engine:
         its fields)."""
         from ..runtime import current
         on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
-        return (current() is self._runtime and self._shape_of(counts) == self._shape
+        return (self.alive() and self._shape_of(counts) == self._shape
                 and float(dt) == self.dt
                 and integrator == self.integrator and bool(tension_only) == self.tension_only
                 and bool(contacts) == self.contacts
