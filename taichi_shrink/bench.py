@@ -13,7 +13,6 @@ import argparse
 import importlib.util
 import json
 import logging
-import os
 import platform
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ParameterError
+from .runtime import cores
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--L", type=int, default=80, help="lattice size (default 80)")
     p.add_argument("--batch", type=int, default=1, help="samples run together as one system")
-    p.add_argument("--threads", type=int, default=0, help="CPU threads (0: all cores)")
+    p.add_argument("--threads", type=int, default=0, help="CPU threads (0: every core this process may run on)")
     p.add_argument("--steps", type=int, default=2000, help="timed steps")
     p.add_argument("--warmup", type=int, default=500, help="untimed steps first")
     p.add_argument("--precision", choices=("f64", "f32"), default="f64")
@@ -83,7 +83,7 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
     wall = time.perf_counter() - t0
     broken = int(eng.broken_counts().sum())
     nb = sim.model.n_beams
-    out = {"L": L, "batch": batch, "strain": eps, "threads": threads or os.cpu_count(), "precision": precision,
+    out = {"L": L, "batch": batch, "strain": eps, "threads": threads or cores(), "precision": precision,
            "arch": arch, "mode": ("wavefront" if eng.wave else "team") if eng.serial else "step", "team": eng.team if eng.serial else 0,
            "polygons": sim.model.n_polygons,
            "beams": nb, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,

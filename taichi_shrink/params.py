@@ -110,7 +110,8 @@ class Params:
     arch: str = field(default="cpu", metadata=_meta(
         "Taichi backend", choices=("cpu", "cuda"), physical=False))
     threads: int = field(default=0, metadata=_meta(
-        "CPU threads of the Taichi runtime (0: all cores)", "", lo=0, physical=False))
+        "CPU threads of the Taichi runtime (0: every core this process may run on, its CPU affinity)",
+        "", lo=0, physical=False))
 
     def __post_init__(self) -> None:
         for f in fields(self):

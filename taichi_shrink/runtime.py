@@ -17,10 +17,20 @@ import taichi as ti
 
 from .errors import ParameterError
 
-__all__ = ["init", "current", "real_dtype"]
+__all__ = ["init", "current", "real_dtype", "cores"]
 
 log = logging.getLogger(__name__)
 _STATE: dict | None = None
+
+
+def cores() -> int:
+    """CPU cores this process may run on [count]: its CPU affinity (``taskset``, or the
+    cpuset a batch system or container gives it), which can be fewer than the machine's
+    ``os.cpu_count()``; that count where the platform has no affinity."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
@@ -30,7 +40,8 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
     Parameters
     ----------
     arch : "cpu" or "cuda"
-    threads : CPU threads (0: all cores). Results do not depend on it.
+    threads : CPU threads (0: every core this process may run on, :func:`cores`).
+        Results do not depend on it.
     precision : "f64" or "f32", the default float type of fields and kernels.
     """
     global _STATE
@@ -40,7 +51,7 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
         raise ParameterError(f"parameter 'precision' = {precision!r} is not allowed; choose one of f64, f32")
     if threads < 0:
         raise ParameterError(f"parameter 'threads' = {threads!r} is out of range; allowed: 0 <= threads")
-    want = {"arch": arch, "threads": threads or os.cpu_count() or 1, "precision": precision, "debug": debug}
+    want = {"arch": arch, "threads": threads or cores(), "precision": precision, "debug": debug}
     if _STATE == want and not force:
         return _STATE
     if _STATE is not None:

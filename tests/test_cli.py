@@ -1,6 +1,7 @@
 """The documented commands, end to end on tiny layers, and their one-line errors."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -124,3 +125,20 @@ def test_no_taichi_banner_on_stdout(tmp_path):
     r = subprocess.run([exe, "run", "--L", "6", "--until", "0.01", "--out", str(tmp_path / "r.h5"), "-q"],
                        capture_output=True, text=True, check=True)
     assert r.stdout.splitlines()[0].startswith("run file")
+
+
+@pytest.mark.skipif(shutil.which("taskset") is None or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs taskset and two cores")
+def test_default_threads_are_the_cores_the_process_may_run_on(tmp_path):
+    """threads = 0 means the cores of the process's CPU affinity (taskset, a batch
+    system's cpuset), not all of the machine's: spinning team threads that outnumber the
+    cores slow each other down."""
+    exe = shutil.which("taichi-shrink")
+    results = {}
+    for cpus in ("0", "0,1"):
+        out = tmp_path / f"b{cpus}.json"
+        subprocess.run(["taskset", "-c", cpus, exe, "bench", "--L", "8", "--steps", "50", "--warmup", "10",
+                        "--json", str(out)], check=True, capture_output=True)
+        results[cpus] = json.loads(out.read_text())
+    assert (results["0"]["threads"], results["0"]["team"]) == (1, 1)
+    assert (results["0,1"]["threads"], results["0,1"]["team"]) == (2, 2)

@@ -26,7 +26,6 @@ All give the same numbers bit for bit (tested).
 
 
 import math
-import os
 
 import numpy as np
 import taichi as ti
@@ -277,14 +276,14 @@ class Engine:
     def _team_size(team: int | None) -> int:
         """Threads of the team kernel: ``team`` (default: all of the runtime's CPU threads),
         at most the runtime's threads (more would wait forever for each other) and the
-        machine's cores (they spin while they wait)."""
-        from ..runtime import current
+        cores this process may run on (they spin while they wait)."""
+        from ..runtime import cores, current
         state = current() or {}
         if state.get("arch", "cpu") != "cpu":
             return 1
         threads = int(state.get("threads", 1))
         want = threads if team is None else int(team)
-        return max(1, min(want, threads, os.cpu_count() or 1, TEAM_MAX))
+        return max(1, min(want, threads, cores(), TEAM_MAX))
 
     def _upload(self) -> None:
         m = self.model

@@ -76,6 +76,7 @@ from typing import Any, Sequence
 
 from ..errors import InputFileError, ParameterError, TaichiShrinkError
 from ..params import Params
+from ..runtime import cores
 from .spec import RunSpec, SweepSpec, check_directory, write_manifest
 
 __all__ = ["run_sweep", "SweepSummary", "run_chunk", "run_is_complete", "make_chunks", "batch_dependent", "Claims",
@@ -92,10 +93,7 @@ DEFAULT_BATCH = 4
 
 def default_workers() -> int:
     """The number of CPU cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
+    return cores()
 
 
 # ------------------------------------------------------------------- results
@@ -397,7 +395,7 @@ def run_chunk(params: Sequence[Params], checkpoint: str | None = None,
         engine = _ENGINE
         if engine is not None and not (
                 (state.get("arch"), state.get("precision")) == (p0.arch, p0.precision)
-                and state.get("threads") == (p0.threads or os.cpu_count() or 1)
+                and state.get("threads") == (p0.threads or cores())
                 and engine.fits(counts, p0.dt, p0.integrator, p0.tension_only, p0.contacts, team=team)):
             engine = None
         if engine is None:
@@ -440,7 +438,7 @@ class _LocalBackend:
         self._args = (arch, threads, precision, os.getpid())
         #: team-kernel threads per worker: the cores shared out (spinning threads must
         #: not outnumber the cores)
-        self.team = max(1, (os.cpu_count() or 1) // max(1, workers))
+        self.team = max(1, cores() // max(1, workers))
         # the workers' Taichi banner and info lines would break the progress display
         os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
         self._new()
