@@ -25,7 +25,9 @@ All give the same numbers bit for bit (tested).
 """
 
 
+import logging
 import math
+import time
 
 import numpy as np
 import taichi as ti
@@ -36,6 +38,8 @@ from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
 __all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity"]
+
+log = logging.getLogger(__name__)
 
 #: most threads of the team kernel
 TEAM_MAX = 8
@@ -50,6 +54,12 @@ WAVE_DEPTH = 4
 WAVE_MIN_POLYGONS = 1 << 16
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
+#: the team's launches are watched over windows of this much wall time [s]: a team of T
+#: threads whose process got less than TEAM_SHARE * T cores of CPU time in a window
+#: shares its cores with other work, and its spinning threads then wait for each other
+#: (see Engine.advance)
+TEAM_WATCH = 2.0
+TEAM_SHARE = 0.75
 
 
 def capacity(n: int) -> int:
@@ -173,6 +183,7 @@ class Engine:
         on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
         self.serial = on_cpu if serial is None else bool(serial)
         self.team = self._team_size(team)     # the team kernel compiles for this many threads
+        self._launched = False                # whether the one-launch kernel has run (compiled)
         self.load(model)
 
     def alive(self) -> bool:
@@ -242,6 +253,8 @@ class Engine:
         self.team_bounds.from_numpy(bounds)
         lag, self.wave = self.wave_plan(model)
         self.wave_lag[None] = lag
+        self._window = [0.0, 0.0]      # wall and CPU time [s] of the team's launches (_watch_team)
+        self._warned = False
         self._upload()
         self.reset()
 
@@ -348,6 +361,7 @@ class Engine:
         if count <= 0:
             return
         if self.serial:
+            wall, cpu = time.perf_counter(), time.process_time()
             self.team_arrived[None] = 0
             if self.wave:
                 self._advance_wave(n0, count, eps_per_step, eps_base)
@@ -358,9 +372,34 @@ class Engine:
                 raise RuntimeError(
                     f"the team kernel's {self.team} threads did not all start (a barrier timed "
                     f"out): the state is undefined; run with threads = 1")
+            if self._launched:          # the first launch compiles the kernel, on one core
+                self._watch_team(time.perf_counter() - wall, time.process_time() - cpu)
+            self._launched = True
         else:
             for n in range(n0 + 1, n0 + count + 1):
                 self.step(eps_base + n * eps_per_step, n)
+
+    def _watch_team(self, wall: float, cpu: float) -> None:
+        """Add a launch's wall and process CPU time [s] to the current window; at the end
+        of a window of TEAM_WATCH s, warn (once per layer loaded) if the team's threads
+        got less than TEAM_SHARE of their cores: other processes or threads use them, a
+        descheduled team thread holds the others at the barrier, and the run slows down
+        by much more than its share of the cores."""
+        if self.team < 2:
+            return
+        self._window[0] += wall
+        self._window[1] += cpu
+        if self._window[0] < TEAM_WATCH:
+            return
+        wall, cpu = self._window
+        self._window = [0.0, 0.0]
+        got = cpu / wall
+        if got < TEAM_SHARE * self.team and not self._warned:
+            self._warned = True
+            log.warning("the team kernel's %d threads got %.2f cores over the last %.1f s of stepping: other "
+                        "work shares these cores, and the threads, which spin while they wait for each other, "
+                        "lose much more time than that share. Give each run its own cores: run fewer at once, "
+                        "or set threads (--threads) to the cores a run can have", self.team, got, wall)
 
     @ti.kernel
     def _advance_team(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
