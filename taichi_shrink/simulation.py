@@ -431,9 +431,9 @@ class Simulation:
 
 
 #: engines of earlier simulate_batch calls in this Taichi runtime, newest first: a later
-#: call whose batch fits one (Engine.fits) runs on it instead of building and compiling a
-#: new engine, which saves about a second per call and the new engine's fields (Taichi
-#: frees fields only when the runtime restarts). The result is the same (Engine.load).
+#: call whose batch fits one (Engine.fits) runs on it instead of building a new engine and
+#: loading its kernels, and Taichi, which frees fields only when the runtime restarts,
+#: keeps no new fields. The result is the same (Engine.load).
 _ENGINES: list[Engine] = []
 #: most engines kept
 ENGINES_KEPT = 4
