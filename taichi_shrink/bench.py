@@ -77,10 +77,11 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
     eps = strain_ratio * params[0].eps_th
     eng.advance(0, warmup, 0.0, eps)
     ti.sync()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     eng.advance(warmup, steps, 0.0, eps)
     ti.sync()
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     broken = int(eng.broken_counts().sum())
     nb = sim.model.n_beams
     out = {"L": L, "batch": batch, "strain": eps, "threads": threads or cores(), "precision": precision,
@@ -89,6 +90,9 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
            "beams": nb, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
            "beam_steps_per_s": steps * nb / wall, "broken_beams": broken,
            "bytes_per_polygon": _field_bytes(eng) / sim.model.n_polygons,
+           # the process's CPU time over the wall time of the timed steps: the team's threads
+           # spin while they wait, so below the team's size they lost their cores to other work
+           "cores_used": cpu / wall,
            "machine": platform.processor() or platform.machine()}
     if baseline:
         ref = _reference_module()
@@ -122,7 +126,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                     args.arch, args.mode, args.baseline, args.strain_ratio)
     line = (f"L={res['L']} batch={res['batch']} threads={res['threads']} {res['precision']} {res['mode']}: "
             f"{res['steps_per_s']:.0f} steps/s, {res['beam_steps_per_s'] / 1e6:.1f} M beam-steps/s "
-            f"({res['beams']} beams, {res['broken_beams']} broken, {res['bytes_per_polygon']:.0f} B/polygon)")
+            f"({res['beams']} beams, {res['broken_beams']} broken, {res['bytes_per_polygon']:.0f} B/polygon, "
+            f"{res['cores_used']:.2f} cores used)")
     if "ratio_vs_numpy" in res:
         line += (f"; numpy reference {res['numpy_beam_steps_per_s'] / 1e6:.2f} M beam-steps/s, "
                  f"ratio {res['ratio_vs_numpy']:.1f}x")

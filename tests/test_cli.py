@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from taichi_shrink.cli import main
+from workers import THREADS
 
 
 def test_run_end_to_end_with_config_and_override(ti_f64, tmp_path, capsys):
@@ -58,6 +59,29 @@ def test_unknown_config_key_and_unwritable_output(ti_f64, tmp_path, capsys):
     unreadable.write_text("x,y\nfoo,bar\n")
     assert main(["run", "--L", "6", "--seeds", str(unreadable), "--out", str(tmp_path / "r.h5")]) == 2
     assert "seeds file" in capsys.readouterr().err
+
+
+def test_bench_writes_its_throughput_and_the_numpy_ratio(ti_f64, tmp_path, capsys):
+    """`taichi-shrink bench`: the keys the JSON file must have, consistent with each other
+    and with the layer timed, breaking active, the numpy reference's ratio; bad input is
+    refused with the option named."""
+    from taichi_shrink import Params, build_lattice
+    out = tmp_path / "b.json"
+    assert main(["bench", "--L", "12", "--steps", "60", "--warmup", "200", "--threads", str(THREADS),
+                 "--baseline", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert {"beam_steps_per_s", "steps_per_s", "L", "batch", "threads", "precision"} <= res.keys()
+    assert (res["L"], res["batch"], res["threads"], res["precision"], res["steps"]) == (12, 1, THREADS, "f64", 60)
+    assert (res["polygons"], res["beams"]) == (144, build_lattice(Params(L=12, seed=0)).n_beams)
+    assert res["steps_per_s"] == pytest.approx(60 / res["wall_s"])
+    assert res["beam_steps_per_s"] == pytest.approx(res["steps_per_s"] * res["beams"])
+    assert 0 < res["broken_beams"] < res["beams"]                 # breaking active
+    assert res["ratio_vs_numpy"] == pytest.approx(res["beam_steps_per_s"] / res["numpy_beam_steps_per_s"])
+    assert 0 < res["cores_used"] <= THREADS + 0.5
+    printed = capsys.readouterr().out
+    assert "M beam-steps/s" in printed and "cores used" in printed and "ratio" in printed
+    assert main(["bench", "--L", "2"]) == 2
+    assert "'--L' = 2" in capsys.readouterr().err
 
 
 def test_console_script_and_argparse_errors():

@@ -16,7 +16,7 @@ import taichi_shrink as ts
 import taichi_shrink.runtime as runtime
 from taichi_shrink.engine import engine
 runtime.cores = lambda: 2          # a team of 2 on the one core that taskset leaves it
-engine.TEAM_WATCH = 0.2
+engine.TEAM_WATCH, engine.TEAM_WATCH_LAUNCH = 0.2, 0.02
 ts.init(threads=int(sys.argv[1]))
 ts.simulate(ts.Params(L=8, until=3e-4, strain_rate=1.0, check_every=50))
 """

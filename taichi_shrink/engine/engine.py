@@ -54,11 +54,14 @@ WAVE_DEPTH = 4
 WAVE_MIN_POLYGONS = 1 << 16
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
-#: the team's launches are watched over windows of this much wall time [s]: a team of T
-#: threads whose process got less than TEAM_SHARE * T cores of CPU time in a window
-#: shares its cores with other work, and its spinning threads then wait for each other
-#: (see Engine.advance)
+#: the team's launches of at least TEAM_WATCH_LAUNCH s are watched over windows of
+#: TEAM_WATCH s of wall time: a team of T threads whose process got less than
+#: TEAM_SHARE * T cores of CPU time in a window shares its cores with other work, and its
+#: spinning threads then wait for each other (Engine._watch_team). Shorter launches are
+#: not watched: a thread that wakes late at the start of a launch takes a visible share
+#: of them (`taichi-shrink bench --L 20` reports 1.7 cores used by 2 threads, --L 80 2.0)
 TEAM_WATCH = 2.0
+TEAM_WATCH_LAUNCH = 0.1
 TEAM_SHARE = 0.75
 
 
@@ -380,12 +383,14 @@ class Engine:
                 self.step(eps_base + n * eps_per_step, n)
 
     def _watch_team(self, wall: float, cpu: float) -> None:
-        """Add a launch's wall and process CPU time [s] to the current window; at the end
-        of a window of TEAM_WATCH s, warn (once per layer loaded) if the team's threads
-        got less than TEAM_SHARE of their cores: other processes or threads use them, a
-        descheduled team thread holds the others at the barrier, and the run slows down
-        by much more than its share of the cores."""
-        if self.team < 2:
+        """Add a launch's wall and process CPU time [s] to the current window (launches of
+        TEAM_WATCH_LAUNCH s or more: under contention every barrier can cost one of the
+        scheduler's time slices, and the launches grow long). At the end of a window of
+        TEAM_WATCH s, warn (once per layer loaded) if the team's threads got less than
+        TEAM_SHARE of their cores: other processes or threads use them, a descheduled
+        team thread holds the others at the barrier, and the run slows down by much more
+        than its share of the cores."""
+        if self.team < 2 or wall < TEAM_WATCH_LAUNCH:
             return
         self._window[0] += wall
         self._window[1] += cpu
