@@ -21,14 +21,14 @@ def _fresh_taichi(ti_f64):
 @pytest.mark.parametrize("team", [1, 2])
 def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, monkeypatch, team):
     """The wavefront kernel (several steps swept through the layer together, for large
-    layers), here on an L = 24 layer, against the straightforward step: the same
+    layers), here on an L = 40 layer, against the straightforward step: the same
     broken_at, breaking steps and kinetic energies, bit for bit, in f64."""
     from taichi_shrink.engine import engine as engine_module
     from taichi_shrink.simulation import Simulation
 
     ts.init(arch="cpu", threads=max(THREADS, team), precision="f64", force=True)
     monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", 0)
-    p = Params(L=24, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
+    p = Params(L=40, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
     straight = simulate(p, serial=False)
     assert np.isfinite(straight.broken_at).sum() > 100          # a real crack pattern
     sim = Simulation([p], serial=True, team=team)
@@ -55,7 +55,7 @@ def _wave_units(blocks: int, lag: int, depth: int, count: int):
     return units
 
 
-@pytest.mark.parametrize("L, batch", [(24, 1), (40, 1), (16, 3)])
+@pytest.mark.parametrize("L, batch", [(40, 1), (48, 1), (24, 3)])
 def test_wavefront_schedule_orders_every_shared_polygon(L, batch):
     """The wavefront kernel's schedule, element by element: two blocks of the sweep
     that touch a common polygon (a polygon of the block, or the far end of one of its

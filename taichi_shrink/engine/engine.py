@@ -47,8 +47,10 @@ TEAM_MAX = 8
 #: iterations: the team kernel's loop gives each thread its own block
 TEAM_SPREAD = 512
 #: the wavefront kernel: polygons of a block, and steps swept through the layer together
+#: (8: each of 2 threads keeps a block for 4 steps; at L = 320 on 2 threads x1.12 over 4
+#: steps, and 16 no faster: benchmarks/OPTIMISATION.md 47)
 WAVE_BLOCK = 64
-WAVE_DEPTH = 4
+WAVE_DEPTH = 8
 #: the wavefront kernel runs for layers of at least this many polygons (L >= 256; at
 #: L = 80 and 160 it was slower than the team kernel, benchmarks/OPTIMISATION.md 43)
 WAVE_MIN_POLYGONS = 1 << 16
