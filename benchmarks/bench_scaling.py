@@ -8,7 +8,8 @@ medians.
 
 ``--in-process``: all the sizes in one process instead, each layer loaded as ``bench``
 loads it (a sudden strain of 0.8 eps_th and 500 steps), and their launches alternated
-(about ``--beam-steps`` beam-steps each, the order reversed every round), so that the
+(about ``--beam-steps`` beam-steps each, in whole sweeps of the wavefront kernel and at
+least four of them, the order reversed every round), so that the
 machine's drift, which moves one size's separate runs by tens of per cent, hits all
 sizes within seconds of each other; prints each size's median and the median and
 quartiles of its per-round ratio to the fastest size's.
@@ -39,6 +40,7 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
     import taichi as ti
 
     import taichi_shrink
+    from taichi_shrink.engine.engine import WAVE_DEPTH
     from taichi_shrink.params import Params
     from taichi_shrink.simulation import Simulation
 
@@ -49,7 +51,10 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
         sim = Simulation([p], serial=True, team=threads)
         eps = 0.8 * p.eps_th
         sim.engine.advance(0, 500, 0.0, eps)
-        sims[L] = [sim, 500, eps, max(4, int(beam_steps / sim.model.n_beams) // 4 * 4)]
+        # whole sweeps of WAVE_DEPTH steps: in a partial last sweep the threads of its
+        # missing steps wait (a run's chunks are check_every = 200 steps, 25 sweeps)
+        steps = max(4 * WAVE_DEPTH, int(beam_steps / sim.model.n_beams) // WAVE_DEPTH * WAVE_DEPTH)
+        sims[L] = [sim, 500, eps, steps]
     rates: dict[int, list[float]] = {L: [] for L in sizes}
     for r in range(rounds):
         for L in (sizes if r % 2 == 0 else sizes[::-1]):
