@@ -52,7 +52,7 @@ TEAM_SPREAD = 512
 WAVE_BLOCK = 64
 WAVE_DEPTH = 8
 #: the wavefront kernel runs for layers of at least this many polygons (L >= 256; at
-#: L = 80 and 160 it was slower than the team kernel, benchmarks/OPTIMISATION.md 43)
+#: L = 80 slower than the team kernel, at L = 160 no faster: OPTIMISATION.md 43, 47)
 WAVE_MIN_POLYGONS = 1 << 16
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
