@@ -188,7 +188,7 @@ class Engine:
         on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
         self.serial = on_cpu if serial is None else bool(serial)
         self.team = self._team_size(team)     # the team kernel compiles for this many threads
-        self._launched = False                # whether the one-launch kernel has run (compiled)
+        self._launched = set()                # the one-launch kernels run (compiled) so far
         self.load(model)
 
     def alive(self) -> bool:
@@ -366,20 +366,18 @@ class Engine:
         if count <= 0:
             return
         if self.serial:
+            kernel = self._advance_wave if self.wave else self._advance_team
             wall, cpu = time.perf_counter(), time.process_time()
             self.team_arrived[None] = 0
-            if self.wave:
-                self._advance_wave(n0, count, eps_per_step, eps_base)
-            else:
-                self._advance_team(n0, count, eps_per_step, eps_base)
+            kernel(n0, count, eps_per_step, eps_base)
             if self.team_stuck[None]:
                 self.team_stuck[None] = 0
                 raise RuntimeError(
                     f"the team kernel's {self.team} threads did not all start (a barrier timed "
                     f"out): the state is undefined; run with threads = 1")
-            if self._launched:          # the first launch compiles the kernel, on one core
+            if self.wave in self._launched:     # a kernel's first launch compiles it, on one core
                 self._watch_team(time.perf_counter() - wall, time.process_time() - cpu)
-            self._launched = True
+            self._launched.add(self.wave)
         else:
             for n in range(n0 + 1, n0 + count + 1):
                 self.step(eps_base + n * eps_per_step, n)
