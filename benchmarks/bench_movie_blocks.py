@@ -3,7 +3,7 @@ and encoded in every other block of ``--block`` frames, and the run's time per s
 the blocks with frames is compared with the blocks around them without.
 
     python benchmarks/bench_movie_blocks.py [--L 80] [--until 0.05] [--block 10]
-                                            [--rounds 2] [--threads 2]
+                                            [--rounds 2] [--threads 2] [--parts]
 
 Why: this host's speed drifts by tens of per cent within minutes (and by up to 2x
 between two processes started one after the other), more than a movie costs, so runs
@@ -20,6 +20,12 @@ dearer while the layer fragments); the overhead is the median over blocks of tha
 minus 1. The encoder's lag (at most the writer's queue of 2 frames, plus what ffmpeg
 buffers) moves a little of its work into the next block, so this somewhat underestimates;
 ffmpeg's whole CPU time is printed per frame as well (``RUSAGE_CHILDREN``).
+
+With ``--parts`` the blocks cycle through four variants instead of two: no frames;
+frames drawn but not encoded (``render``); a fixed frame, drawn once before the run,
+encoded at every frame (``encode``); both, as the command line does. Each block with
+frames is compared with the two blocks without frames around it (linearly interpolated),
+which splits a frame's cost into its drawing and its encoding.
 """
 
 from __future__ import annotations
@@ -38,14 +44,17 @@ ROOT = Path(__file__).resolve().parent.parent
 _CHILD = r'''
 import json, math, resource, sys, time
 args = json.loads(sys.argv[1])
+import numpy as np
 import taichi_shrink
 from taichi_shrink.params import Params
 from taichi_shrink.simulation import Simulation
 from taichi_shrink.viz.movie import LiveOutput
+from taichi_shrink.viz.yuv import yuv420p_size
 taichi_shrink.init(threads=args["threads"])
 sim = Simulation(Params(L=args["L"], until=args["until"]))
 every = args["until"] / 200
 K = args["block"]
+VARIANTS = args["variants"]
 steps = {"n": 0}
 f = sim.engine.advance
 
@@ -79,11 +88,28 @@ class Blocks:
             if self.t is not None:
                 self.blocks.append((self.k // K - 1, now - self.t, steps["n"] - self.n))
             self.t, self.n = now, steps["n"]
-        if (self.k // K) % 2 == 0:                # a block with frames: this frame
+        v = VARIANTS[(self.k // K) % len(VARIANTS)]
+        if v == "both":                           # a block with frames: this frame
             self.live.update(state)
             self.k += 1
-        else:                                     # skip to the next block's first frame
+        elif v == "none":                         # skip to the next block's first frame
             self.k = (self.k // K + 1) * K
+        else:
+            self.live.validate()
+            R = self.live._get_renderer()
+            if not hasattr(self, "fixed"):        # the encode variant's frame (rest state)
+                self.planes = np.empty(yuv420p_size(R.height, R.width), dtype=np.uint8)
+                b = self.live.lattice.n_beams
+                self.fixed = R.render("strain", yuv=self.planes, beam_strain=np.zeros(b),
+                                      broken=np.zeros(b, dtype=bool)).copy()
+                self.fixed_planes = self.planes.copy()
+            if v == "render":
+                R.render("strain", yuv=self.planes, displacement=state.displacement,
+                         rotation=state.rotation, broken=state.broken, beam_strain=state.beam_strain,
+                         strain=state.strain, broken_fraction=state.broken_fraction)
+            else:                                 # "encode"
+                self.live._writer.append(self.fixed, self.fixed_planes)
+            self.k += 1
 
     def close(self):
         self.live.close()
@@ -96,6 +122,9 @@ class Blocks:
 live = LiveOutput(sim.lattices[0], sim.specs[0].eps_th, movie=args["movie"], until=args["until"])
 live.prepare()
 obs = Blocks(live)
+if VARIANTS[0] == "none":                        # the first frame, before the run: starts ffmpeg
+    live.update(sim.sample_state(0))
+    obs.k = 1
 t0 = time.perf_counter()
 sim.run(observers=[obs])
 wall = time.perf_counter() - t0
@@ -111,12 +140,29 @@ def _child(job: dict) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def overheads(blocks: list[tuple[int, float, int]]) -> list[float]:
-    """Per block with frames (even index) that has both neighbours: its time per step over
-    the mean time per step of the two blocks around it, minus 1."""
+#: the blocks' variants, cycled: frames drawn and encoded, and none; with --parts also
+#: drawn only and encoded only
+VARIANTS = ("both", "none")
+PARTS = ("none", "render", "encode", "both")
+
+
+def overheads(blocks: list[tuple[int, float, int]], variants=VARIANTS) -> dict[str, list[float]]:
+    """Per variant with frames, per block of it between two blocks without frames: its
+    time per step over the time per step of those two, interpolated linearly to it
+    (with two variants, their mean), minus 1."""
     per_step = {b: t / n for b, t, n in blocks if n > 0}
-    return [per_step[b] / (0.5 * (per_step[b - 1] + per_step[b + 1])) - 1.0
-            for b in sorted(per_step) if b % 2 == 0 and b - 1 in per_step and b + 1 in per_step]
+    nones = [b for b in sorted(per_step) if variants[b % len(variants)] == "none"]
+    out = {v: [] for v in variants if v != "none"}
+    for b in sorted(per_step):
+        v = variants[b % len(variants)]
+        lo = [x for x in nones if x < b]
+        hi = [x for x in nones if x > b]
+        if v == "none" or not lo or not hi or b - lo[-1] >= len(variants) or hi[0] - b >= len(variants):
+            continue
+        lo, hi = lo[-1], hi[0]
+        ref = per_step[lo] + (per_step[hi] - per_step[lo]) * (b - lo) / (hi - lo)
+        out[v].append(per_step[b] / ref - 1.0)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -126,24 +172,38 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--block", type=int, default=10, help="frames per block")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--parts", action="store_true",
+                    help="also blocks of frames drawn only and of a fixed frame encoded only")
     args = ap.parse_args(argv)
+    variants = PARTS if args.parts else VARIANTS
     if not 1 <= args.block <= 50:
         ap.error(f"--block {args.block}: allowed 1..50 frames")
-    every = []
+    every = {v: [] for v in variants if v != "none"}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
             job = {"L": args.L, "until": args.until, "threads": args.threads, "block": args.block,
-                   "movie": str(Path(tmp) / "m.mp4")}
+                   "movie": str(Path(tmp) / "m.mp4"), "variants": list(variants)}
             res = _child(job)
-            ov = overheads([tuple(b) for b in res["blocks"]])
-            every += ov
-            print(f"round {r + 1}: run {res['wall']:6.2f} s, {res['frames']} frames drawn in "
-                  f"{len(ov)} compared blocks; overhead per block: median {100 * statistics.median(ov):+.1f} %, "
-                  f"range {100 * min(ov):+.1f} .. {100 * max(ov):+.1f} %; "
-                  f"ffmpeg CPU {1e3 * res['ffmpeg_cpu'] / max(res['frames'], 1):.1f} ms per frame", flush=True)
-    print(f"L = {args.L}, until = {args.until:g}, {args.threads} threads, blocks of {args.block} frames, "
-          f"{args.rounds} rounds: a movie at the default interval adds {100 * statistics.median(every):+.1f} % "
-          f"(median of {len(every)} blocks; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
+            ovs = overheads([tuple(b) for b in res["blocks"]], variants)
+            parts = []
+            for v, ov in ovs.items():
+                every[v] += ov
+                parts.append(f"{v}: median {100 * statistics.median(ov):+.1f} %, range {100 * min(ov):+.1f} .. "
+                             f"{100 * max(ov):+.1f} % ({len(ov)} blocks)")
+            print(f"round {r + 1}: run {res['wall']:6.2f} s, {res['frames']} frames encoded; overhead per block, "
+                  + "; ".join(parts) + f"; ffmpeg CPU {1e3 * res['ffmpeg_cpu'] / max(res['frames'], 1):.1f} ms "
+                  f"per frame encoded", flush=True)
+    head = (f"L = {args.L}, until = {args.until:g}, {args.threads} threads, blocks of {args.block} frames, "
+            f"{args.rounds} rounds")
+    if args.parts:
+        print(head + ": per frame at the default interval, " + ", ".join(
+            f"{v} {100 * statistics.median(ov):+.1f} %" for v, ov in every.items())
+            + f" (medians of {', '.join(str(len(ov)) for ov in every.values())} blocks; load average "
+            f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
+    else:
+        ov = every["both"]
+        print(head + f": a movie at the default interval adds {100 * statistics.median(ov):+.1f} % "
+              f"(median of {len(ov)} blocks; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
     return 0
 
 
