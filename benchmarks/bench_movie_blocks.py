@@ -21,11 +21,12 @@ minus 1. The encoder's lag (at most the writer's queue of 2 frames, plus what ff
 buffers) moves a little of its work into the next block, so this somewhat underestimates;
 ffmpeg's whole CPU time is printed per frame as well (``RUSAGE_CHILDREN``).
 
-With ``--parts`` the blocks cycle through four variants instead of two: no frames;
-frames drawn but not encoded (``render``); a fixed frame, drawn once before the run,
-encoded at every frame (``encode``); both, as the command line does. Each block with
-frames is compared with the two blocks without frames around it (linearly interpolated),
-which splits a frame's cost into its drawing and its encoding.
+With ``--parts`` the blocks cycle through four variants instead of two: no frames; both,
+as the command line does (the frames are kept); the frames of that block encoded again
+(``encode``: real frames, one strain step apart, as x264 sees them in a movie, but not
+drawn); frames drawn but not encoded (``render``). Each block with frames is compared
+with the two blocks without frames around it (linearly interpolated), which splits a
+frame's cost into its drawing and its encoding.
 """
 
 from __future__ import annotations
@@ -89,27 +90,32 @@ class Blocks:
                 self.blocks.append((self.k // K - 1, now - self.t, steps["n"] - self.n))
             self.t, self.n = now, steps["n"]
         v = VARIANTS[(self.k // K) % len(VARIANTS)]
-        if v == "both":                           # a block with frames: this frame
-            self.live.update(state)
-            self.k += 1
-        elif v == "none":                         # skip to the next block's first frame
+        if v == "none":                           # skip to the next block's first frame
             self.k = (self.k // K + 1) * K
-        else:
-            self.live.validate()
+            return
+        if v == "both" and len(VARIANTS) == 2:    # a block with frames: this frame
+            self.live.update(state)
+        elif v == "both":                         # the same, keeping the frame for "encode"
+            if self.k % K == 0:
+                self.kept = []
             R = self.live._get_renderer()
-            if not hasattr(self, "fixed"):        # the encode variant's frame (rest state)
-                self.planes = np.empty(yuv420p_size(R.height, R.width), dtype=np.uint8)
-                b = self.live.lattice.n_beams
-                self.fixed = R.render("strain", yuv=self.planes, beam_strain=np.zeros(b),
-                                      broken=np.zeros(b, dtype=bool)).copy()
-                self.fixed_planes = self.planes.copy()
-            if v == "render":
-                R.render("strain", yuv=self.planes, displacement=state.displacement,
-                         rotation=state.rotation, broken=state.broken, beam_strain=state.beam_strain,
-                         strain=state.strain, broken_fraction=state.broken_fraction)
-            else:                                 # "encode"
-                self.live._writer.append(self.fixed, self.fixed_planes)
-            self.k += 1
+            planes = np.empty(yuv420p_size(R.height, R.width), dtype=np.uint8)
+            frame = self.render(state, planes)
+            self.live._writer.append(frame, planes)
+            self.kept.append((frame, planes))
+        elif v == "render":
+            R = self.live._get_renderer()
+            self.render(state, np.empty(yuv420p_size(R.height, R.width), dtype=np.uint8))
+        else:                                     # "encode": the last "both" block's frames again
+            frame, planes = self.kept[(self.k % K) % len(self.kept)]
+            self.live._writer.append(frame, planes)
+        self.k += 1
+
+    def render(self, state, planes):
+        return self.live._get_renderer().render(
+            self.live.mode, yuv=planes, displacement=state.displacement, rotation=state.rotation,
+            broken=state.broken, beam_strain=state.beam_strain, strain=state.strain,
+            broken_fraction=state.broken_fraction)
 
     def close(self):
         self.live.close()
@@ -143,7 +149,7 @@ def _child(job: dict) -> dict:
 #: the blocks' variants, cycled: frames drawn and encoded, and none; with --parts also
 #: drawn only and encoded only
 VARIANTS = ("both", "none")
-PARTS = ("none", "render", "encode", "both")
+PARTS = ("none", "both", "encode", "render")
 
 
 def overheads(blocks: list[tuple[int, float, int]], variants=VARIANTS) -> dict[str, list[float]]:
