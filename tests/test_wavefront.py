@@ -26,7 +26,7 @@ def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, m
     from taichi_shrink.engine import engine as engine_module
     from taichi_shrink.simulation import Simulation
 
-    ts.init(arch="cpu", threads=max(THREADS, team), precision="f64", force=True)
+    ts.init(arch="cpu", threads=max(THREADS, team), precision="f64")   # restarts only if more threads
     monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", 0)
     p = Params(L=40, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
     straight = simulate(p, serial=False)
