@@ -324,3 +324,27 @@ def test_kernel_geometry_matches_the_numpy_reference(renderer, lattice):
     # unmoved: the kernels land exactly on the rest geometry
     renderer.render("cracks", broken=broken)
     assert np.array_equal(R.vert_pos.to_numpy(), renderer.to_pixels(lattice.polygon_verts).astype(np.float32))
+
+
+def test_label_text_is_freetypes_rendering_composed_from_cached_runs():
+    """The label is composed from runs rendered by FreeType once each: the same glyphs as
+    FreeType's rendering of the whole string (same ink, height, width within a pixel), and
+    a changed digit changes only the columns of that digit (numbers do not jitter)."""
+    from taichi_shrink.viz.frames import _font, _runs, text_bitmap
+    assert _runs("ε = 0.01   a 12 %") == ["ε = ", "0", ".", "0", "1", "   a ", "1", "2", " %"]
+    font = _font()
+    for size in (10, 18, 36):
+        text = f"ε = 0.04213   broken 37.50 %"
+        font.set_size(float(size), 72.0)
+        font.set_text(text, 0.0)
+        font.draw_glyphs_to_bitmap(antialiased=True)
+        whole = np.asarray(font.get_image(), dtype=np.int64)
+        mine, base = text_bitmap(text, size)
+        assert mine.shape[0] == whole.shape[0] and abs(mine.shape[1] - whole.shape[1]) <= 1
+        assert abs(int(mine.astype(np.int64).sum()) - int(whole.sum())) <= 0.002 * whole.sum()
+        assert 0 < base <= mine.shape[0]
+        other, base2 = text_bitmap(text.replace("0.04213", "0.04913"), size)
+        assert other.shape == mine.shape and base2 == base
+        cols = np.flatnonzero((other != mine).any(axis=0))
+        digit = text_bitmap("0", size)[0].shape[1]
+        assert cols.size and cols.max() - cols.min() < digit      # only the changed digit's columns

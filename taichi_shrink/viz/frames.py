@@ -113,16 +113,61 @@ def _font():
 
 
 @functools.lru_cache(maxsize=512)
-def text_bitmap(text: str, size: int) -> tuple[np.ndarray, int]:
-    """Anti-aliased coverage (h, w) uint8 of ``text`` in DejaVu Sans at ``size`` pixels
-    (FreeType through matplotlib, no figure) and the baseline's row in it."""
+def _run_bitmap(text: str, size: int) -> tuple[np.ndarray, float, float, float]:
+    """One run of text laid out by FreeType (through matplotlib, no figure): its
+    anti-aliased coverage (h, w) uint8, the pen position of its column 0 and the height of
+    its row 0 above the baseline, and its advance [pixels]."""
     font = _font()
     font.set_size(float(size), 72.0)
     font.set_text(text, 0.0)
     font.draw_glyphs_to_bitmap(antialiased=True)
     img = np.asarray(font.get_image(), dtype=np.uint8).copy()
     img.flags.writeable = False
-    return img, img.shape[0] - int(round(font.get_descent() / 64.0))
+    w, h = font.get_width_height()                 # 26.6 fixed point, like the offsets
+    return img, font.get_bitmap_offset()[0] / 64.0, (h - font.get_descent()) / 64.0 + 1.0, w / 64.0
+
+
+def _runs(text: str) -> list[str]:
+    """``text`` cut into runs: each digit alone, the characters between digits together
+    (a label's numbers change from frame to frame, its words do not)."""
+    runs: list[str] = []
+    for ch in text:
+        if ch.isdigit() or not runs or runs[-1][-1].isdigit():
+            runs.append(ch)
+        else:
+            runs[-1] += ch
+    return runs
+
+
+@functools.lru_cache(maxsize=512)
+def text_bitmap(text: str, size: int) -> tuple[np.ndarray, int]:
+    """Anti-aliased coverage (h, w) uint8 of ``text`` in DejaVu Sans at ``size`` pixels and
+    the baseline's row in it.
+
+    The text is composed from runs (:func:`_runs`) that FreeType lays out and renders once
+    each (cached), placed one after the other by their advances, on a common baseline:
+    a movie's label, whose digits change at every frame, then costs a few small copies
+    instead of a layout and rendering of the whole string (~0.9 ms per frame). Digits of
+    DejaVu Sans share one advance, so numbers do not jitter from frame to frame.
+    """
+    if not text:
+        return np.zeros((1, 0), dtype=np.uint8), 0
+    pieces, pen, first = [], 0.0, None
+    for run in _runs(text):
+        img, left, top, advance = _run_bitmap(run, size)
+        first = left if first is None else first
+        pieces.append((img, int(round(pen + left - first)), top))
+        pen += advance
+    base = int(math.ceil(max(top for _, _, top in pieces)))
+    rows = [(base - int(round(top)), img) for img, _, top in pieces]
+    h = max(y + img.shape[0] for y, img in rows)
+    w = max(x + img.shape[1] for img, x, _ in pieces)
+    out = np.zeros((h, w), dtype=np.uint8)
+    for (y, img), (_, x, _) in zip(rows, pieces):
+        np.maximum(out[y:y + img.shape[0], x:x + img.shape[1]], img,
+                   out=out[y:y + img.shape[0], x:x + img.shape[1]])
+    out.flags.writeable = False
+    return out, base
 
 
 def draw_text(img: np.ndarray, x: int, baseline: int, text: str, size: int,
