@@ -13,7 +13,8 @@ movie's path), the per-frame inputs already set:
 - ``polygons``: the polygon fill and the resolve; ``segments``: the beams' lines and the
   resolve; ``both``: the whole drawing kernel; ``both-rgb``: the same without the planes;
 - ``frame``: ``FrameRenderer.render`` from the state: the palette in numpy, the kernels that
-  place the polygons and segments and bin them into bands, the drawing, the label.
+  place the polygons and segments and bin them into bands, the drawing, the label (a new
+  strain in it each time, as at every frame of a movie).
 
 With ``--against REV`` the rasterizer module (``taichi_shrink/viz/raster.py``) of git
 revision REV is loaded beside the working tree's, as a second module of the same package,
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         for k in range(len(renderers)):
             for flags in PARTS.values():
                 draw_part(k, *flags)
-        for _ in range(args.rounds):
+        for i in range(args.rounds):
             for part, flags in PARTS.items():
                 for k in range(len(renderers)):
                     t0 = time.perf_counter()
@@ -122,8 +123,10 @@ def main(argv: list[str] | None = None) -> int:
                     times[part][k].append(time.perf_counter() - t0)
             for k, r in enumerate(renderers):
                 r.raster._draw_polygons = True      # render() sets the segments again
+                # a label never drawn before, as at every frame of a movie
+                frame_state = {**state, "strain": state["strain"] + (i * len(renderers) + k + 1) * 1e-5}
                 t0 = time.perf_counter()
-                r.render("strain", yuv=yuv, **state)
+                r.render("strain", yuv=yuv, **frame_state)
                 times["frame"][k].append(time.perf_counter() - t0)
         for r in renderers:
             r.close()
