@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         eps = 0.8 * p.eps_th
         sim = Simulation([p], serial=True, team=args.threads)
         default = sim.engine.wave
-        lag, _ = Engine.wave_plan(sim.model)
+        lag = int(sim.engine.wave_lag[None])      # the engine's (a large layer stored by levels)
         engines = {"wave": Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts,
                                   serial=True, team=args.threads),
                    "team": sim.engine}

@@ -11,10 +11,10 @@ blocks at most), the lag field set by hand. Every launch starts from the same st
 (positions, their derivatives and the beams' intact flags copied back) and runs
 ``--steps`` steps; launches alternate, the order reversed every round.
 
-A lag below the layer's own (:meth:`~taichi_shrink.engine.Engine.wave_plan`, printed)
+A lag below the layer's own (the engine's, for the layer stored by levels: engine/order.py; printed)
 lets blocks of neighbouring steps race over shared polygons: those launches compute
 wrong states and are timed only, for the work they do is the same. A thread's band of
-the layer is about (depth / threads) x lag blocks of 64 polygons; the layer is read from
+the layer is about (depth / threads) x lag blocks of WAVE_BLOCK polygons; the layer is read from
 memory about once per depth / threads steps.
 """
 
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     eps = 0.8 * p.eps_th
     sim = Simulation([p], serial=True, team=args.threads)
     model = sim.model
-    plan_lag, _ = Engine.wave_plan(model)
+    plan_lag = int(sim.engine.wave_lag[None])        # the engine's (its layer stored by levels)
     blocks = -(-model.n_polygons // engine_module.WAVE_BLOCK)
     sim.engine.advance(0, 500, 0.0, eps)
     state = [f.to_numpy() for f in sim.engine.q] + [sim.engine.q_corrected.to_numpy()]

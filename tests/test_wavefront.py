@@ -18,21 +18,28 @@ def _fresh_taichi(ti_f64):
     yield
 
 
-@pytest.mark.parametrize("team", [1, 2])
-def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, monkeypatch, team):
+@pytest.mark.parametrize("team, L, block", [(1, 40, 64), (2, 40, 64), (2, 64, None)])
+def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, monkeypatch, team, L, block):
     """The wavefront kernel (several steps swept through the layer together, for large
-    layers), here on an L = 40 layer, against the straightforward step: the same
-    broken_at, breaking steps and kinetic energies, bit for bit, in f64."""
+    layers, which the engine stores by levels), here on small layers (blocks of 64
+    polygons at L = 40, and the kernel's own block size at L = 64, so that the layer
+    has enough blocks for the sweep), against the straightforward step in the model's
+    order: the same broken_at, breaking steps and kinetic energies, bit for bit, in f64."""
+    from taichi_shrink.engine import Engine
     from taichi_shrink.engine import engine as engine_module
     from taichi_shrink.simulation import Simulation
 
     ts.init(arch="cpu", threads=max(THREADS, team), precision="f64")   # restarts only if more threads
     monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", 0)
-    p = Params(L=40, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
+    if block is not None:
+        monkeypatch.setattr(engine_module, "WAVE_BLOCK", block)
+    p = Params(L=L, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
     straight = simulate(p, serial=False)
     assert np.isfinite(straight.broken_at).sum() > 100          # a real crack pattern
     sim = Simulation([p], serial=True, team=team)
     assert sim.engine.wave and sim.engine.team == team
+    # stored by levels (engine/order.py), which shortens the lag
+    assert sim.engine._order is not None and sim.engine.wave_lag[None] < Engine.wave_plan(sim.model)[0]
     wave = sim.run()[0]
     np.testing.assert_array_equal(wave.broken_at, straight.broken_at)
     np.testing.assert_array_equal(wave.data.beams["broken_step"], straight.data.beams["broken_step"])
@@ -55,14 +62,18 @@ def _wave_units(blocks: int, lag: int, depth: int, count: int):
     return units
 
 
-@pytest.mark.parametrize("L, batch", [(40, 1), (48, 1), (24, 3)])
-def test_wavefront_schedule_orders_every_shared_polygon(L, batch):
-    """The wavefront kernel's schedule, element by element: two blocks of the sweep
-    that touch a common polygon (a polygon of the block, or the far end of one of its
-    beams) never share a sweep position, and come in the order of the plain step by step
-    sweep (earlier step first, then lower block)."""
+@pytest.mark.parametrize("storage", ["model", "levels"])
+@pytest.mark.parametrize("L, batch, size", [(40, 1, 64), (48, 1, 64), (24, 3, 64), (64, 1, None)])
+def test_wavefront_schedule_orders_every_shared_polygon(L, batch, size, storage):
+    """The wavefront kernel's schedule, element by element, in the model's order and in
+    the order by levels the engine stores such layers in, with blocks of 64 polygons and
+    of the kernel's own size: two blocks of the sweep that touch a common polygon (a
+    polygon of the block, or the far end of one of its beams) never share a sweep
+    position, and come in the order of the plain step by step sweep (earlier step first,
+    then lower block)."""
     from taichi_shrink.engine import Engine, SampleSpec, assemble
     from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.engine.order import level_order, reach, storage_model
     from taichi_shrink.lattice import build_lattice, draw_thresholds
 
     specs = []
@@ -71,12 +82,20 @@ def test_wavefront_schedule_orders_every_shared_polygon(L, batch):
         lat = build_lattice(p)
         specs.append(SampleSpec(p, lat, *draw_thresholds(lat.n_beams, p)))
     model = assemble(specs)
-    N, bi, bj = model.n_polygons, np.asarray(model.beam_i), np.asarray(model.beam_j)
+    if storage == "levels":
+        order = level_order(model)
+        assert order is not None and reach(model.beam_i, model.beam_j, order) < reach(model.beam_i, model.beam_j)
+        model = storage_model(model, order)[0]
+    N = model.n_polygons
+    bi, bj = np.minimum(model.beam_i, model.beam_j), np.maximum(model.beam_i, model.beam_j)
     first = Engine.first_beams(model)
     for q in range(N):                                   # a polygon's own beams
         assert np.all(bi[first[q]:first[q + 1]] == q)
-    lag, _ = Engine.wave_plan(model)
-    size, depth = engine_module.WAVE_BLOCK, engine_module.WAVE_DEPTH
+    size = engine_module.WAVE_BLOCK if size is None else size
+    depth = engine_module.WAVE_DEPTH
+    lag = 1 + -(-reach(model.beam_i, model.beam_j) // size)       # Engine.wave_plan's, for this size
+    if size == engine_module.WAVE_BLOCK:
+        assert lag == Engine.wave_plan(model)[0]
     blocks = -(-N // size)
     assert blocks >= depth * lag
     touched = []
@@ -92,3 +111,69 @@ def test_wavefront_schedule_orders_every_shared_polygon(L, batch):
         for (m2, c2), pos2 in where.items():
             if (m1, c1) < (m2, c2) and touched[c1] & touched[c2]:
                 assert pos1 < pos2, (m1, c1, m2, c2)
+
+
+def test_storage_by_levels_keeps_every_beam_constant_and_slot():
+    """engine/order.py: the order by levels shortens the beams' reach to about one level
+    (~L instead of 2L + 1), keeps the samples of a batch together and in order, and the
+    stored model keeps every polygon's and beam's constants, each beam's ends i and j,
+    and each polygon's slots in the model's order (so every force sum is the same)."""
+    from taichi_shrink.engine import SampleSpec, assemble
+    from taichi_shrink.engine.order import level_order, reach, storage_model
+    from taichi_shrink.lattice import build_lattice, draw_thresholds
+
+    L = 24
+    specs = []
+    for s in range(2):
+        p = Params(L=L, seed=s, delta=0.3)
+        lat = build_lattice(p)
+        specs.append(SampleSpec(p, lat, *draw_thresholds(lat.n_beams, p)))
+    model = assemble(specs)
+    order = level_order(model)
+    assert sorted(order.tolist()) == list(range(model.n_polygons))
+    assert reach(model.beam_i, model.beam_j) == 2 * L + 1
+    assert reach(model.beam_i, model.beam_j, order) <= L + L // 2
+    stored, beams = storage_model(model, order)
+    inv = np.argsort(order)
+    off = np.asarray(model.polygon_offset)
+    for s in range(model.n_samples):                      # samples together, in order
+        assert set(order[off[s]:off[s + 1]].tolist()) == set(range(off[s], off[s + 1]))
+    np.testing.assert_array_equal(stored.beam_i, inv[np.asarray(model.beam_i)[beams]])
+    np.testing.assert_array_equal(stored.beam_j, inv[np.asarray(model.beam_j)[beams]])
+    for name in ("beam_l0", "beam_Db", "beam_d0", "beam_inv_eps_th2", "beam_gap_turn", "beam_sample"):
+        np.testing.assert_array_equal(getattr(stored, name), np.asarray(getattr(model, name))[beams])
+    for name in ("polygon_mass", "polygon_r0", "polygon_free", "polygon_sample"):
+        np.testing.assert_array_equal(getattr(stored, name), np.asarray(getattr(model, name))[order])
+    vo, svo = np.asarray(model.polygon_vert_offset), np.asarray(stored.polygon_vert_offset)
+    for k in range(0, model.n_polygons, 7):
+        q = order[k]
+        np.testing.assert_array_equal(stored.polygon_vert_rel[svo[k]:svo[k + 1]],
+                                      model.polygon_vert_rel[vo[q]:vo[q + 1]])
+    so, sso = np.asarray(model.polygon_beam_offset), np.asarray(stored.polygon_beam_offset)
+    for end in ("i", "j"):                                # a beam's slot: same rank in its polygon
+        ends = np.asarray(getattr(model, f"beam_{end}"))[beams]
+        rank = np.asarray(getattr(model, f"beam_slot_{end}"))[beams] - so[ends]
+        np.testing.assert_array_equal(np.asarray(getattr(stored, f"beam_slot_{end}")) - sso[inv[ends]], rank)
+    owner = np.minimum(stored.beam_i, stored.beam_j)
+    assert np.all(np.diff(owner) >= 0)                    # sorted by owner: Engine.first_beams
+
+
+def test_wavefront_batch_stored_by_levels_equals_each_sample_alone(ti_f64, monkeypatch):
+    """A batch of two samples on the wavefront kernel, stored by levels sample by sample
+    (at L = 40 that shortens the lag with blocks of 64 polygons), gives each sample the
+    result of its straightforward run alone, bit for bit."""
+    from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.simulation import Simulation
+
+    monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", 0)
+    monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
+    ps = [Params(L=40, until=0.026, strain_rate=2.0, delta=d, seed=s) for d, s in ((0.0, 1), (0.7, 3))]
+    sim = Simulation(ps, serial=True)
+    assert sim.engine.wave and sim.engine._order is not None
+    batch = sim.run()
+    for p, r in zip(ps, batch):
+        alone = simulate(p, serial=False)
+        assert np.isfinite(alone.broken_at).any()
+        np.testing.assert_array_equal(r.broken_at, alone.broken_at)
+        np.testing.assert_array_equal(r.data.beams["broken_step"], alone.data.beams["broken_step"])
+        np.testing.assert_array_equal(r.data.history["kinetic_energy"], alone.data.history["kinetic_energy"])

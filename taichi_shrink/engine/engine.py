@@ -20,7 +20,9 @@ kernel per step: the straightforward path, and the one for CUDA) or in the *team
 (:meth:`Engine._advance_team`, CPU): one launch for the whole chunk, the same per-element
 functions in two passes per step, shared by a team of threads that wait for each other at
 a spin barrier; for large layers (:meth:`Engine.wave_plan`) the *wavefront kernel*
-(:meth:`Engine._advance_wave`), which sweeps several steps through the layer together.
+(:meth:`Engine._advance_wave`), which sweeps several steps through the layer together;
+for it the fields store the polygons and beams by levels (:mod:`.order`: a shorter lag),
+while everything the engine reads in and gives out stays in the model's order.
 All give the same numbers bit for bit (tested).
 """
 
@@ -34,6 +36,7 @@ import taichi as ti
 
 from ..runtime import real_dtype
 from .model import Model
+from .order import level_order, reach, storage_model
 from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
@@ -48,8 +51,9 @@ TEAM_MAX = 8
 TEAM_SPREAD = 512
 #: the wavefront kernel: polygons of a block, and steps swept through the layer together
 #: (8: each of 2 threads keeps a block for 4 steps; at L = 320 on 2 threads x1.12 over 4
-#: steps, and 16 no faster: benchmarks/OPTIMISATION.md 47)
-WAVE_BLOCK = 64
+#: steps, and 16 no faster: benchmarks/OPTIMISATION.md 47; blocks of 128 polygons, with
+#: the layer stored by levels, x1.05-1.07 over 64 at L = 320 and 256: entry 58)
+WAVE_BLOCK = 128
 WAVE_DEPTH = 8
 #: the wavefront kernel runs for layers of at least this many polygons (L >= 256; at
 #: L = 80 slower than the team kernel, at L = 160 no faster: OPTIMISATION.md 43, 47)
@@ -99,11 +103,20 @@ class Engine:
         kernels on CUDA.
     team : threads of the team (and wavefront) kernel; default the runtime's CPU
         threads, at most the cores (1 on CUDA). Results do not depend on it.
+    storage : how the fields store the polygons and beams where the wavefront kernel runs:
+        ``"levels"`` (:func:`~taichi_shrink.engine.order.level_order`, a shorter lag) or
+        ``"model"`` (the model's order). Results do not depend on it.
     """
+
+    STORAGES = ("levels", "model")
 
     def __init__(self, model: Model, dt: float, integrator: str = "gear5",
                  tension_only: bool = True, contacts: bool = True, serial: bool | None = None,
-                 team: int | None = None) -> None:
+                 team: int | None = None, storage: str = "levels") -> None:
+        if storage not in self.STORAGES:
+            raise ValueError(f"parameter 'storage' = {storage!r} is not allowed; choose one of "
+                             f"{', '.join(self.STORAGES)}")
+        self.storage = storage
         real = real_dtype()
         self.model = model
         self.dt = float(dt)
@@ -249,14 +262,26 @@ class Engine:
         self.n_beams = B
         self.n_polygons = N
         self.size.from_numpy(np.array([N, B], np.int32))
-        first = self.first_beams(model)
+        # the order the fields store the polygons and beams in: the model's, or, where the
+        # wavefront kernel runs, by levels (engine/order.py), which shortens its lag; the
+        # fields' element k is the model's polygon _order[k], beam _beams[k]
+        self._store, self._order, self._beams = model, None, None
+        lag, self.wave = self.wave_plan(model)
+        order = level_order(model) if self.wave and self.serial and self.storage == "levels" else None
+        if order is not None:
+            stored, beams = storage_model(model, order)
+            lag_s, wave_s = self.wave_plan(stored)
+            if wave_s and lag_s < lag:
+                self._store, self._order, self._beams = stored, order, beams
+                self._inv_p, self._inv_b = np.argsort(order), np.argsort(beams)
+                lag, self.wave = lag_s, wave_s
+        first = self.first_beams(self._store)
         self.polygon_first_beam.from_numpy(first)
         # the polygons and the beams in `team` equal shares, one per team thread
         bounds = np.zeros((2, TEAM_MAX + 1), np.int32)
         for row, count in enumerate((N, B)):
             bounds[row, :self.team + 1] = [count * w // self.team for w in range(self.team + 1)]
         self.team_bounds.from_numpy(bounds)
-        lag, self.wave = self.wave_plan(model)
         self.wave_lag[None] = lag
         self._window = [0.0, 0.0]      # wall and CPU time [s] of the team's launches (_watch_team)
         self._warned = False
@@ -265,28 +290,32 @@ class Engine:
 
     @staticmethod
     def first_beams(model: Model) -> np.ndarray:
-        """(N + 1,) i32: polygon p's own beams, those whose first polygon it is, are
-        first[p] ... first[p + 1] - 1. Raises ValueError unless every beam has i < j and
-        the beams are sorted by i (as :func:`~taichi_shrink.engine.model.assemble` makes
-        them)."""
+        """(N + 1,) i32: polygon p's own beams, those whose owner (the end stored first,
+        min(i, j)) it is, are first[p] ... first[p + 1] - 1. Raises ValueError unless the
+        beams join two polygons and are sorted by their owner (as
+        :func:`~taichi_shrink.engine.model.assemble` and
+        :func:`~taichi_shrink.engine.order.storage_model` store them)."""
         bi, bj = np.asarray(model.beam_i), np.asarray(model.beam_j)
-        if np.any(bi >= bj) or np.any(np.diff(bi) < 0):
-            raise ValueError("the model's beams must have i < j and be sorted by i")
-        return np.searchsorted(bi, np.arange(model.n_polygons + 1), side="left").astype(np.int32)
+        owner = np.minimum(bi, bj)
+        if np.any(bi == bj) or np.any(np.diff(owner) < 0):
+            raise ValueError("the model's beams must join two polygons and be sorted by their first one")
+        return np.searchsorted(owner, np.arange(model.n_polygons + 1), side="left").astype(np.int32)
 
     @staticmethod
     def wave_plan(model: Model) -> tuple[int, bool]:
         """The wavefront kernel's lag g [blocks] and whether it runs for this layer.
 
-        Beams reach at most H = max(j - i) polygons ahead (up to two rows of the seed
-        grid: a cell can touch one two rows away), so a block of WAVE_BLOCK polygons at step n touches the polygons up to
-        H past its end: step n may work on block c once step n - 1 is g = 1 + ceil(H /
-        WAVE_BLOCK) blocks ahead, and the two blocks then touch disjoint polygons. It
-        runs for layers of WAVE_MIN_POLYGONS or more with at least WAVE_DEPTH * g blocks
-        (the sweep of the step WAVE_DEPTH later starts behind that of the last step)."""
-        bi, bj = np.asarray(model.beam_i), np.asarray(model.beam_j)
-        reach = int((bj - bi).max()) if len(bi) else 0
-        lag = 1 + -(-reach // WAVE_BLOCK)
+        Beams reach at most H = max |j - i| polygons ahead of their owner (in the model's
+        order up to two rows of the seed grid, as a cell can touch one two rows away; one
+        level of :func:`~taichi_shrink.engine.order.level_order` in the order the engine
+        stores a layer in for this kernel), so a block of WAVE_BLOCK polygons at step n
+        touches the polygons up to H past its end: step n may work on block c once step
+        n - 1 is g = 1 + ceil(H / WAVE_BLOCK) blocks ahead, and the two blocks then touch
+        disjoint polygons. It runs for layers of WAVE_MIN_POLYGONS or more with at least
+        WAVE_DEPTH * g blocks (the sweep of the step WAVE_DEPTH later starts behind that of
+        the last step)."""
+        H = reach(model.beam_i, model.beam_j)
+        lag = 1 + -(-H // WAVE_BLOCK)
         blocks = -(-model.n_polygons // WAVE_BLOCK)
         return lag, blocks >= WAVE_DEPTH * lag and model.n_polygons >= WAVE_MIN_POLYGONS
 
@@ -304,7 +333,7 @@ class Engine:
         return max(1, min(want, threads, cores(), TEAM_MAX))
 
     def _upload(self) -> None:
-        m = self.model
+        m = self._store
         for name in ("polygon_r0", "polygon_mass", "polygon_inertia", "polygon_free", "polygon_sample",
                      "polygon_Ds", "polygon_gamma", "polygon_vert_offset", "polygon_vert_rel",
                      "polygon_beam_offset", "beam_i", "beam_j", "beam_sample",
@@ -837,11 +866,24 @@ class Engine:
         q = np.empty((N, 3))
         beams = np.empty((3, max(B, 1)))
         self._sample(eps, q, beams[0], beams[1], beams[2])
-        return q, beams[0, :B], beams[1, :B], beams[2, :B]
+        q, beams = self.polygons_in_model_order(q), self.beams_in_model_order(beams[:, :B].T).T
+        return q, beams[0], beams[1], beams[2]
+
+    def polygons_in_model_order(self, a: np.ndarray) -> np.ndarray:
+        """A per-polygon array of the fields (their order, N or more rows) in the model's
+        order (N rows)."""
+        a = a[:self.n_polygons]
+        return a if self._order is None else a[self._inv_p]
+
+    def beams_in_model_order(self, a: np.ndarray) -> np.ndarray:
+        """A per-beam array of the fields (their order, B or more rows) in the model's
+        order (B rows)."""
+        a = a[:self.n_beams]
+        return a if self._beams is None else a[self._inv_b]
 
     def get_q(self, k: int = 0) -> np.ndarray:
         """(N, 3) array of the k-th scaled derivative (k = 0: u_x, u_y, phi)."""
-        return self.q[k].to_numpy().astype(np.float64)
+        return self.polygons_in_model_order(self.q[k].to_numpy().astype(np.float64))
 
     def set_q(self, q0: np.ndarray, q1: np.ndarray | None = None) -> None:
         """Set displacements/rotations (and optionally q1 = velocity * dt); other orders zero."""
@@ -852,19 +894,21 @@ class Engine:
                 arr[:] = q0
             elif k == 1 and q1 is not None:
                 arr[:] = q1
+            if self._order is not None:
+                arr = arr[self._order]
             f.from_numpy(arr.astype(dtype))
         self.q_corrected.copy_from(self.q[0])
 
     def forces(self) -> np.ndarray:
         """(N, 3) polygon forces and torques of the last :meth:`compute_forces`."""
-        return self.polygon_force.to_numpy().astype(np.float64)
+        return self.polygons_in_model_order(self.polygon_force.to_numpy().astype(np.float64))
 
     def contact_reach(self) -> np.ndarray:
         """(B,) :meth:`gap_reach` of every beam at the current positions [cm]."""
         out = np.zeros(self.model.n_beams, np.float64)
         if self.model.n_beams:
             self._contact_reach(out)
-        return out
+        return self.beams_in_model_order(out)
 
     @ti.kernel
     def _contact_reach(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1)):
@@ -874,18 +918,19 @@ class Engine:
 
     def beam_end_forces(self) -> np.ndarray:
         """(B, 2, 3) force/torque of each beam (or contact) on its ends i and j."""
-        m = self.model
+        m = self._store
         sf = self.slot_force.to_numpy().astype(np.float64)
-        return np.stack([sf[m.beam_slot_i], sf[m.beam_slot_j]], axis=1)
+        return self.beams_in_model_order(np.stack([sf[m.beam_slot_i], sf[m.beam_slot_j]], axis=1))
 
     def broken(self) -> tuple[np.ndarray, np.ndarray]:
         """(broken_at, broken_step) of every beam."""
-        B = self.model.n_beams
-        return self.beam_broken_at.to_numpy()[:B], self.beam_broken_step.to_numpy()[:B].astype(np.int64)
+        return (self.beams_in_model_order(self.beam_broken_at.to_numpy()),
+                self.beams_in_model_order(self.beam_broken_step.to_numpy()).astype(np.int64))
 
     def set_intact(self, intact: np.ndarray) -> None:
         arr = np.zeros(self.beam_intact.shape[0], np.int32)
-        arr[: len(intact)] = intact
+        intact = np.asarray(intact)
+        arr[: len(intact)] = intact if self._beams is None else intact[self._beams]
         self.beam_intact.from_numpy(arr)
 
     def kinetic_energy(self) -> np.ndarray:

@@ -1,0 +1,99 @@
+"""The wavefront kernel as it runs (the layer stored by levels, engine/order.py, blocks of
+WAVE_BLOCK polygons) against the same kernel with the layer in the model's order, or
+(``--other N``) stored by levels with blocks of N polygons, in one process on the same
+layer state: their launches alternate (the order flipped every round), so a slow spell of
+the shared machine hits both alike; prints the lag of each, the median throughput of each,
+and the median and quartiles of the per-round ratio.
+
+    python benchmarks/compare_orders.py [--L 320] [--other model|N] [--threads 2] [--rounds 16]
+                                        [--beam-steps 4e6]
+
+The layer is loaded like ``taichi-shrink bench`` does (a sudden strain of 0.8 eps_th and
+500 steps, so that beams break and cracks are open); each launch runs about
+``--beam-steps`` beam-steps (a multiple of WAVE_DEPTH steps). Both engines must end in
+the same state, bit for bit (positions, broken_at), which is checked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--L", default="320")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=16)
+    ap.add_argument("--beam-steps", type=float, default=4e6)
+    ap.add_argument("--other", default="model",
+                    help="the other engine: model (the model's order) or a block size [polygons]")
+    args = ap.parse_args(argv)
+    if args.other != "model" and not (args.other.isdigit() and int(args.other) > 0):
+        ap.error(f"--other {args.other}: give model or a positive block size")
+
+    import taichi as ti
+
+    import taichi_shrink
+    from taichi_shrink.engine import Engine
+    from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.params import Params
+    from taichi_shrink.simulation import Simulation
+
+    taichi_shrink.init(threads=args.threads)
+    other = "the model's order" if args.other == "model" else f"blocks of {args.other}"
+    print(f"| L | lag as it runs [blocks of {engine_module.WAVE_BLOCK}] | lag, {other} | as it runs "
+          f"[M beam-steps/s] | {other} | as it runs / {other}, median (quartiles) | as it runs faster |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    for L in (int(x) for x in args.L.split(",")):
+        p = Params(L=L, seed=0)
+        eps = 0.8 * p.eps_th
+        sim = Simulation([p], serial=True, team=args.threads)
+        default_block = engine_module.WAVE_BLOCK
+        try:                       # the block size is read when an engine is built and compiled
+            if args.other != "model":
+                engine_module.WAVE_BLOCK = int(args.other)
+            other_engine = Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts, serial=True,
+                                  team=args.threads, storage="model" if args.other == "model" else "levels")
+            other_engine.advance(0, engine_module.WAVE_DEPTH, 0.0, eps)     # compiles its kernel
+            other_engine.reset()
+        finally:
+            engine_module.WAVE_BLOCK = default_block
+        engines = {"levels": sim.engine, "model": other_engine}
+        if not all(e.wave for e in engines.values()):
+            print(f"| {L} | | | (the wavefront kernel does not run for this layer) | | | |")
+            continue
+        lags = {k: int(e.wave_lag[None]) for k, e in engines.items()}
+        for e in engines.values():
+            e.advance(0, 500, 0.0, eps)
+        B = sim.model.n_beams
+        depth = engine_module.WAVE_DEPTH
+        steps = max(depth, int(args.beam_steps / B) // depth * depth)
+        t: dict[str, list[float]] = {k: [] for k in engines}
+        n = 500
+        for r in range(args.rounds):
+            order = list(engines.items()) if r % 2 == 0 else list(reversed(engines.items()))
+            for k, e in order:
+                ti.sync()
+                t0 = time.perf_counter()
+                e.advance(n, steps, 0.0, eps)
+                ti.sync()
+                t[k].append(B * steps / (time.perf_counter() - t0) / 1e6)
+            n += steps
+        a, b = engines["levels"], engines["model"]
+        same = np.array_equal(a.get_q(0), b.get_q(0)) and all(
+            np.array_equal(x, y, equal_nan=True) for x, y in zip(a.broken(), b.broken()))
+        if not same:
+            raise SystemExit(f"L = {L}: the two engines' states differ")
+        ratio = np.array(t["levels"]) / np.array(t["model"])
+        q1, q3 = np.quantile(ratio, [0.25, 0.75])
+        print(f"| {L} | {lags['levels']} | {lags['model']} | {np.median(t['levels']):.1f} | "
+              f"{np.median(t['model']):.1f} | {np.median(ratio):.3f} ({q1:.3f}–{q3:.3f}) | "
+              f"{(ratio > 1).sum()} of {ratio.size} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
