@@ -1,12 +1,13 @@
 """The wavefront kernel as it runs (the layer stored by levels, engine/order.py, blocks of
-WAVE_BLOCK polygons) against the same kernel with the layer in the model's order, or
-(``--other N``) stored by levels with blocks of N polygons, in one process on the same
-layer state: their launches alternate (the order flipped every round), so a slow spell of
-the shared machine hits both alike; prints the lag of each, the median throughput of each,
-and the median and quartiles of the per-round ratio.
+WAVE_BLOCK polygons) against the same kernel with the layer in the model's order
+(``--other model``, the default) or in either order with blocks of N polygons
+(``--other levels:N``, ``--other model:N``), in one process on the same layer state (a
+batch of ``--batch`` samples, seeds 0, 1, ...): their launches alternate (the order flipped
+every round), so a slow spell of the shared machine hits both alike; prints the lag of
+each, the median throughput of each, and the median and quartiles of the per-round ratio.
 
-    python benchmarks/compare_orders.py [--L 320] [--other model|N] [--threads 2] [--rounds 16]
-                                        [--beam-steps 4e6]
+    python benchmarks/compare_orders.py [--L 320] [--batch 1] [--other model|levels:N|model:N]
+                                        [--threads 2] [--rounds 16] [--beam-steps 4e6]
 
 The layer is loaded like ``taichi-shrink bench`` does (a sudden strain of 0.8 eps_th and
 500 steps, so that beams break and cracks are open); each launch runs about
@@ -28,11 +29,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=16)
     ap.add_argument("--beam-steps", type=float, default=4e6)
+    ap.add_argument("--batch", type=int, default=1)
     ap.add_argument("--other", default="model",
-                    help="the other engine: model (the model's order) or a block size [polygons]")
+                    help="the other engine: model (the model's order), or levels:N or model:N (blocks of N)")
     args = ap.parse_args(argv)
-    if args.other != "model" and not (args.other.isdigit() and int(args.other) > 0):
-        ap.error(f"--other {args.other}: give model or a positive block size")
+    storage, _, block = args.other.partition(":")
+    if storage not in ("model", "levels") or (block and not (block.isdigit() and int(block) > 0)) \
+            or (storage == "levels" and not block):
+        ap.error(f"--other {args.other}: give model, levels:N or model:N (N a positive block size)")
 
     import taichi as ti
 
@@ -43,27 +47,28 @@ def main(argv: list[str] | None = None) -> int:
     from taichi_shrink.simulation import Simulation
 
     taichi_shrink.init(threads=args.threads)
-    other = "the model's order" if args.other == "model" else f"blocks of {args.other}"
+    other = ("the model's order" if storage == "model" else "by levels") + (f", blocks of {block}" if block else "")
     print(f"| L | lag as it runs [blocks of {engine_module.WAVE_BLOCK}] | lag, {other} | as it runs "
           f"[M beam-steps/s] | {other} | as it runs / {other}, median (quartiles) | as it runs faster |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
     for L in (int(x) for x in args.L.split(",")):
-        p = Params(L=L, seed=0)
+        ps = [Params(L=L, seed=s) for s in range(args.batch)]
+        p = ps[0]
         eps = 0.8 * p.eps_th
-        sim = Simulation([p], serial=True, team=args.threads)
+        sim = Simulation(ps, serial=True, team=args.threads)
         default_block = engine_module.WAVE_BLOCK
         try:                       # the block size is read when an engine is built and compiled
-            if args.other != "model":
-                engine_module.WAVE_BLOCK = int(args.other)
+            if block:
+                engine_module.WAVE_BLOCK = int(block)
             other_engine = Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts, serial=True,
-                                  team=args.threads, storage="model" if args.other == "model" else "levels")
+                                  team=args.threads, storage=storage)
             other_engine.advance(0, engine_module.WAVE_DEPTH, 0.0, eps)     # compiles its kernel
             other_engine.reset()
         finally:
             engine_module.WAVE_BLOCK = default_block
         engines = {"levels": sim.engine, "model": other_engine}
         if not all(e.wave for e in engines.values()):
-            print(f"| {L} | | | (the wavefront kernel does not run for this layer) | | | |")
+            print(f"| {L} x {args.batch} | | | (the wavefront kernel does not run for this layer) | | | |")
             continue
         lags = {k: int(e.wave_lag[None]) for k, e in engines.items()}
         for e in engines.values():
@@ -89,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"L = {L}: the two engines' states differ")
         ratio = np.array(t["levels"]) / np.array(t["model"])
         q1, q3 = np.quantile(ratio, [0.25, 0.75])
-        print(f"| {L} | {lags['levels']} | {lags['model']} | {np.median(t['levels']):.1f} | "
+        print(f"| {L} x {args.batch} | {lags['levels']} | {lags['model']} | {np.median(t['levels']):.1f} | "
               f"{np.median(t['model']):.1f} | {np.median(ratio):.3f} ({q1:.3f}–{q3:.3f}) | "
               f"{(ratio > 1).sum()} of {ratio.size} |", flush=True)
     return 0
