@@ -335,16 +335,13 @@ class Simulation:
             show()
 
     # ----------------------------------------------------------------- checkpoints
-    _STATE_FIELDS = ("beam_intact", "beam_broken_at", "beam_broken_step", "sample_broken")
-
     def _save_checkpoint(self, path: Path) -> None:
         """Write the whole evolving state to ``path`` (npz, temporary file + rename)."""
         import os
         import pickle
         import tempfile
         e, rs = self.engine, self._rs
-        arrays = {f"q{k}": f.to_numpy() for k, f in enumerate(e.q)}
-        arrays.update({name: getattr(e, name).to_numpy() for name in self._STATE_FIELDS})
+        arrays = e.state_arrays()           # in the model's order, whatever the engine stores
         meta = {"params": [p.to_json() for p in self.params], "n": self.n, "strain": self.strain,
                 "hist": rs.hist, "snap_rows": rs.snap_rows, "snaps": rs.snaps,
                 "next_record": rs.next_record, "rec_k": rs.rec_k, "seg": getattr(rs, "seg", None), "next_ckpt": rs.next_ckpt, "relax_k": rs.relax_k,
@@ -374,12 +371,11 @@ class Simulation:
         if meta["params"] != [p.to_json() for p in self.params] or meta["until"] != self._until:
             raise InputFileError(f"checkpoint {str(path)!r} belongs to other parameters; remove it or "
                                  f"run without resume")
-        e = self.engine
-        for k, f in enumerate(e.q):
-            f.from_numpy(arrays[f"q{k}"])
-        for name in self._STATE_FIELDS:
-            getattr(e, name).from_numpy(arrays[name])
-        e.q_corrected.copy_from(e.q[0])        # between steps they are equal
+        try:
+            self.engine.set_state_arrays(arrays)
+        except (KeyError, ValueError, IndexError) as exc:
+            raise InputFileError(f"checkpoint {str(path)!r} does not hold this run's state ({exc}); remove "
+                                 f"it or run without resume") from None
         self.n, self.strain = meta["n"], meta["strain"]
         rs = self._rs
         rs.hist, rs.snap_rows, rs.snaps = meta["hist"], meta["snap_rows"], meta["snaps"]

@@ -177,3 +177,48 @@ def test_wavefront_batch_stored_by_levels_equals_each_sample_alone(ti_f64, monke
         np.testing.assert_array_equal(r.broken_at, alone.broken_at)
         np.testing.assert_array_equal(r.data.beams["broken_step"], alone.data.beams["broken_step"])
         np.testing.assert_array_equal(r.data.history["kinetic_energy"], alone.data.history["kinetic_energy"])
+
+
+def test_checkpoint_of_a_layer_stored_by_levels_is_in_the_models_order(ti_f64, monkeypatch, tmp_path):
+    """A run on the wavefront kernel, stored by levels, interrupted and resumed from its
+    checkpoint ends bit for bit as the uninterrupted run; the checkpoint holds the state
+    in the model's order (the straightforward step's state at its step, element by
+    element)."""
+    import pickle
+
+    from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.simulation import Simulation
+
+    class Crash:
+        def next_strain(self):
+            return 0.02
+
+        def update(self, state):
+            raise KeyboardInterrupt
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", 0)
+    monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
+    p = Params(L=40, until=0.024, strain_rate=2.0, delta=0.5, seed=4)
+    ref = simulate(p, serial=False)
+    ck = tmp_path / "run.ckpt"
+    sim = Simulation([p], serial=True)
+    assert sim.engine._order is not None
+    with pytest.raises(KeyboardInterrupt):
+        sim.run(checkpoint=ck, checkpoint_every=0.005, observers=[Crash()])
+    with np.load(ck) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = pickle.loads(arrays.pop("meta").tobytes())
+    # the straightforward step, in the model's order, to the checkpoint's step
+    upto = Simulation([p.replace(until=meta["strain"])], serial=False)
+    assert upto.engine._order is None
+    upto.run()
+    assert upto.n == meta["n"]
+    np.testing.assert_array_equal(arrays["q0"], upto.engine.get_q(0))
+    np.testing.assert_array_equal(arrays["beam_broken_at"], upto.engine.broken()[0])
+    sim2 = Simulation([p], serial=True)
+    res = sim2.run(checkpoint=ck, checkpoint_every=0.005, resume=True)[0]
+    np.testing.assert_array_equal(res.broken_at, ref.broken_at)
+    np.testing.assert_array_equal(res.data.history["kinetic_energy"], ref.data.history["kinetic_energy"])

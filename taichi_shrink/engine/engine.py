@@ -881,6 +881,36 @@ class Engine:
         a = a[:self.n_beams]
         return a if self._beams is None else a[self._inv_b]
 
+    #: the evolving state besides q: per beam, and per sample
+    BEAM_STATE = ("beam_intact", "beam_broken_at", "beam_broken_step")
+    SAMPLE_STATE = ("sample_broken",)
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
+        """The whole evolving state, in the model's order (for a checkpoint): q0 ... q{K-1}
+        (N, 3), each of BEAM_STATE (B,), each of SAMPLE_STATE (S,)."""
+        out = {f"q{k}": self.polygons_in_model_order(f.to_numpy()) for k, f in enumerate(self.q)}
+        out.update({name: self.beams_in_model_order(getattr(self, name).to_numpy()) for name in self.BEAM_STATE})
+        out.update({name: getattr(self, name).to_numpy() for name in self.SAMPLE_STATE})
+        return out
+
+    def set_state_arrays(self, arrays: dict[str, np.ndarray]) -> None:
+        """Put a state of :meth:`state_arrays` back (beam arrays may carry padding rows past
+        B, as checkpoints of earlier versions stored them); q_corrected = q0, as between
+        steps."""
+        N, B = self.n_polygons, self.n_beams
+        for k, f in enumerate(self.q):
+            a = np.asarray(arrays[f"q{k}"])[:N]
+            f.from_numpy((a if self._order is None else a[self._order]).astype(self._np_dtype(f)))
+        for name in self.BEAM_STATE:
+            f = getattr(self, name)
+            full = f.to_numpy()
+            a = np.asarray(arrays[name])[:B]
+            full[:B] = a if self._beams is None else a[self._beams]
+            f.from_numpy(full)
+        for name in self.SAMPLE_STATE:
+            getattr(self, name).from_numpy(np.asarray(arrays[name]))
+        self.q_corrected.copy_from(self.q[0])
+
     def get_q(self, k: int = 0) -> np.ndarray:
         """(N, 3) array of the k-th scaled derivative (k = 0: u_x, u_y, phi)."""
         return self.polygons_in_model_order(self.q[k].to_numpy().astype(np.float64))
