@@ -222,3 +222,26 @@ def test_checkpoint_of_a_layer_stored_by_levels_is_in_the_models_order(ti_f64, m
     res = sim2.run(checkpoint=ck, checkpoint_every=0.005, resume=True)[0]
     np.testing.assert_array_equal(res.broken_at, ref.broken_at)
     np.testing.assert_array_equal(res.data.history["kinetic_energy"], ref.data.history["kinetic_energy"])
+
+
+def test_an_engine_stored_by_levels_reloaded_with_another_layer(ti_f64, monkeypatch):
+    """A sweep worker reloads its engine with the next seed's layer (Engine.load): on the
+    wavefront kernel the engine orders the new layer by its own levels, and its run equals
+    the straightforward run of that layer, bit for bit."""
+    from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.simulation import Simulation
+
+    monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", 0)
+    monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
+    first, second = (Params(L=40, until=0.024, strain_rate=2.0, delta=0.3, seed=s) for s in (0, 2))
+    a = Simulation(first, serial=True)
+    order_a = a.engine._order.copy()
+    a.run()
+    b = Simulation(second, engine=a.engine)
+    assert b.engine is a.engine and b.engine.wave and b.engine._order is not None
+    assert not np.array_equal(b.engine._order, order_a)          # the new layer's own levels
+    rb = b.run()[0]
+    rf = simulate(second, serial=False)
+    np.testing.assert_array_equal(rb.broken_at, rf.broken_at)
+    np.testing.assert_array_equal(rb.data.beams["broken_step"], rf.data.beams["broken_step"])
+    np.testing.assert_array_equal(rb.data.history["kinetic_energy"], rf.data.history["kinetic_energy"])
