@@ -18,9 +18,13 @@ the same state, bit for bit (positions, broken_at), which is checked.
 from __future__ import annotations
 
 import argparse
-import time
+import sys
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compare_schedules import time_alternated  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,8 +41,6 @@ def main(argv: list[str] | None = None) -> int:
     if storage not in ("model", "levels") or (block and not (block.isdigit() and int(block) > 0)) \
             or (storage == "levels" and not block):
         ap.error(f"--other {args.other}: give model, levels:N or model:N (N a positive block size)")
-
-    import taichi as ti
 
     import taichi_shrink
     from taichi_shrink.engine import Engine
@@ -73,20 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         lags = {k: int(e.wave_lag[None]) for k, e in engines.items()}
         for e in engines.values():
             e.advance(0, 500, 0.0, eps)
-        B = sim.model.n_beams
-        depth = engine_module.WAVE_DEPTH
-        steps = max(depth, int(args.beam_steps / B) // depth * depth)
-        t: dict[str, list[float]] = {k: [] for k in engines}
-        n = 500
-        for r in range(args.rounds):
-            order = list(engines.items()) if r % 2 == 0 else list(reversed(engines.items()))
-            for k, e in order:
-                ti.sync()
-                t0 = time.perf_counter()
-                e.advance(n, steps, 0.0, eps)
-                ti.sync()
-                t[k].append(B * steps / (time.perf_counter() - t0) / 1e6)
-            n += steps
+        t = time_alternated(engines, sim.model.n_beams, eps, args.rounds, args.beam_steps)
         a, b = engines["levels"], engines["model"]
         same = np.array_equal(a.get_q(0), b.get_q(0)) and all(
             np.array_equal(x, y, equal_nan=True) for x, y in zip(a.broken(), b.broken()))

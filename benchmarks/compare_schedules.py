@@ -19,6 +19,31 @@ import time
 import numpy as np
 
 
+def time_alternated(engines: dict, n_beams: int, eps: float, rounds: int, beam_steps: float,
+                    n0: int = 500) -> dict[str, list[float]]:
+    """M beam-steps/s of each engine's launches, held at strain ``eps`` from step ``n0``:
+    launches of about ``beam_steps`` beam-steps (a multiple of WAVE_DEPTH steps), one per
+    engine per round, in an order flipped every round."""
+    import taichi as ti
+
+    from taichi_shrink.engine import engine as engine_module
+
+    depth = engine_module.WAVE_DEPTH
+    steps = max(depth, int(beam_steps / n_beams) // depth * depth)
+    t: dict[str, list[float]] = {k: [] for k in engines}
+    n = n0
+    for r in range(rounds):
+        order = list(engines.items()) if r % 2 == 0 else list(reversed(engines.items()))
+        for k, e in order:
+            ti.sync()
+            t0 = time.perf_counter()
+            e.advance(n, steps, 0.0, eps)
+            ti.sync()
+            t[k].append(n_beams * steps / (time.perf_counter() - t0) / 1e6)
+        n += steps
+    return t
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--L", default="80,160,320")
@@ -26,8 +51,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=16)
     ap.add_argument("--beam-steps", type=float, default=4e6)
     args = ap.parse_args(argv)
-
-    import taichi as ti
 
     import taichi_shrink
     from taichi_shrink.engine import Engine
@@ -55,20 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         engines["wave"].wave, engines["team"].wave = True, False
         for e in engines.values():
             e.advance(0, 500, 0.0, eps)
-        B = sim.model.n_beams
-        depth = engine_module.WAVE_DEPTH
-        steps = max(depth, int(args.beam_steps / B) // depth * depth)
-        t: dict[str, list[float]] = {k: [] for k in engines}
-        n = 500
-        for r in range(args.rounds):
-            order = list(engines.items()) if r % 2 == 0 else list(reversed(engines.items()))
-            for k, e in order:
-                ti.sync()
-                t0 = time.perf_counter()
-                e.advance(n, steps, 0.0, eps)
-                ti.sync()
-                t[k].append(B * steps / (time.perf_counter() - t0) / 1e6)
-            n += steps
+        t = time_alternated(engines, sim.model.n_beams, eps, args.rounds, args.beam_steps)
         same = (np.array_equal(engines["wave"].get_q(0), engines["team"].get_q(0))
                 and np.array_equal(engines["wave"].beam_intact.to_numpy(), engines["team"].beam_intact.to_numpy()))
         if not same:
