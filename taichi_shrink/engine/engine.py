@@ -35,6 +35,7 @@ import numpy as np
 import taichi as ti
 
 from ..runtime import real_dtype
+from .layout import StaggeredFields
 from .model import Model
 from .order import level_order, reach, storage_model
 from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
@@ -106,13 +107,16 @@ class Engine:
     storage : how the fields store the polygons and beams where the wavefront kernel runs:
         ``"levels"`` (:func:`~taichi_shrink.engine.order.level_order`, a shorter lag) or
         ``"model"`` (the model's order). Results do not depend on it.
+    stagger : start every field's array at its own cache set
+        (:class:`~taichi_shrink.engine.layout.StaggeredFields`); False lays them out back
+        to back, for comparison. Results do not depend on it.
     """
 
     STORAGES = ("levels", "model")
 
     def __init__(self, model: Model, dt: float, integrator: str = "gear5",
                  tension_only: bool = True, contacts: bool = True, serial: bool | None = None,
-                 team: int | None = None, storage: str = "levels") -> None:
+                 team: int | None = None, storage: str = "levels", stagger: bool = True) -> None:
         if storage not in self.STORAGES:
             raise ValueError(f"parameter 'storage' = {storage!r} is not allowed; choose one of "
                              f"{', '.join(self.STORAGES)}")
@@ -134,64 +138,67 @@ class Engine:
         # counts differ by a few from seed to seed) share their compiled kernels, in this
         # process and in Taichi's offline cache, instead of compiling anew for every seed
         Bc = capacity(B)
+        # every array starts at its own cache set (engine/layout.py)
+        self.layout = StaggeredFields(stagger)
+        field = self.layout.field
         vec2, vec3 = ti.types.vector(2, real), ti.types.vector(3, real)
         # ---- static layer
-        self.polygon_r0 = ti.field(vec2, N)
-        self.polygon_mass = ti.field(real, N)
-        self.polygon_inertia = ti.field(real, N)
-        self.polygon_free = ti.field(ti.i32, N)
-        self.polygon_sample = ti.field(ti.i32, N)
-        self.polygon_Ds = ti.field(real, N)
-        self.polygon_gamma = ti.field(real, N)
-        self.polygon_vert_offset = ti.field(ti.i32, N + 1)
-        self.polygon_vert_rel = ti.field(vec2, capacity(V))
-        self.polygon_beam_offset = ti.field(ti.i32, N + 1)
+        self.polygon_r0 = field(vec2, N)
+        self.polygon_mass = field(real, N)
+        self.polygon_inertia = field(real, N)
+        self.polygon_free = field(ti.i32, N)
+        self.polygon_sample = field(ti.i32, N)
+        self.polygon_Ds = field(real, N)
+        self.polygon_gamma = field(real, N)
+        self.polygon_vert_offset = field(ti.i32, N + 1)
+        self.polygon_vert_rel = field(vec2, capacity(V))
+        self.polygon_beam_offset = field(ti.i32, N + 1)
         #: beams b with beam_i[b] == p are polygon_first_beam[p] ... polygon_first_beam[p+1]-1
         #: (beams are sorted by their first polygon, i < j): the wavefront kernel's blocks
-        self.polygon_first_beam = ti.field(ti.i32, N + 1)
-        self.beam_i = ti.field(ti.i32, Bc)
-        self.beam_j = ti.field(ti.i32, Bc)
-        self.beam_sample = ti.field(ti.i32, Bc)
-        self.beam_d0 = ti.field(vec2, Bc)
-        self.beam_l0 = ti.field(real, Bc)
-        self.beam_Db = ti.field(real, Bc)
-        self.beam_beta = ti.field(real, Bc)
-        self.beam_d = ti.field(real, Bc)
-        self.beam_inv_eps_th2 = ti.field(real, Bc)
-        self.beam_inv_theta_th = ti.field(real, Bc)
-        self.beam_contact_k = ti.field(real, Bc)
-        self.beam_gap_axis = ti.field(vec2, Bc)
-        self.beam_gap0 = ti.field(real, Bc)
-        self.beam_gap_arm = ti.field(vec2, Bc)
-        self.beam_edge_j = ti.field(ti.i32, Bc)
-        self.beam_gap_turn = ti.Vector.field(4, real, Bc)
-        self.beam_gap_margin = ti.field(vec2, Bc)
+        self.polygon_first_beam = field(ti.i32, N + 1)
+        self.beam_i = field(ti.i32, Bc)
+        self.beam_j = field(ti.i32, Bc)
+        self.beam_sample = field(ti.i32, Bc)
+        self.beam_d0 = field(vec2, Bc)
+        self.beam_l0 = field(real, Bc)
+        self.beam_Db = field(real, Bc)
+        self.beam_beta = field(real, Bc)
+        self.beam_d = field(real, Bc)
+        self.beam_inv_eps_th2 = field(real, Bc)
+        self.beam_inv_theta_th = field(real, Bc)
+        self.beam_contact_k = field(real, Bc)
+        self.beam_gap_axis = field(vec2, Bc)
+        self.beam_gap0 = field(real, Bc)
+        self.beam_gap_arm = field(vec2, Bc)
+        self.beam_edge_j = field(ti.i32, Bc)
+        self.beam_gap_turn = field(ti.types.vector(4, real), Bc)
+        self.beam_gap_margin = field(vec2, Bc)
         # ---- evolving state
-        self.q = [ti.field(vec3, N) for _ in range(self.order)]
-        self.polygon_force = ti.field(vec3, N)        #: (F_x, F_y, M) [dyn, dyn cm]
+        self.q = [field(vec3, N) for _ in range(self.order)]
+        self.polygon_force = field(vec3, N)        #: (F_x, F_y, M) [dyn, dyn cm]
         #: force/torque of each beam (or contact) on its two polygons, stored in the
         #: polygons' gather order: polygon p sums slot_force[polygon_beam_offset[p]:...+1]]
-        self.slot_force = ti.field(vec3, 2 * Bc)
-        self.beam_slot_i = ti.field(ti.i32, Bc)   #: where the force on i goes
-        self.beam_slot_j = ti.field(ti.i32, Bc)   #: where the force on j goes
-        self.beam_intact = ti.field(ti.i32, Bc)
-        self.beam_broken_at = ti.field(ti.f64, Bc)
-        self.beam_broken_step = ti.field(ti.i32, Bc)
-        self.sample_broken = ti.field(ti.i32, S)
-        self.sample_bad = ti.field(ti.i32, S)
-        self.max_criterion = ti.field(real, ())   #: largest criterion of an intact beam since reset
+        self.slot_force = field(vec3, 2 * Bc)
+        self.beam_slot_i = field(ti.i32, Bc)   #: where the force on i goes
+        self.beam_slot_j = field(ti.i32, Bc)   #: where the force on j goes
+        self.beam_intact = field(ti.i32, Bc)
+        self.beam_broken_at = field(ti.f64, Bc)
+        self.beam_broken_step = field(ti.i32, Bc)
+        self.sample_broken = field(ti.i32, S)
+        self.sample_bad = field(ti.i32, S)
+        self.max_criterion = field(real, ())   #: largest criterion of an intact beam since reset
         #: (N,) vec3, q[0] after the corrector of the last step, kept for the breaking
         #: check that the team kernel runs one pass later (see _advance_team)
-        self.q_corrected = ti.field(vec3, N)
+        self.q_corrected = field(vec3, N)
         #: team kernel: arrivals at its spin barrier, and a flag set when one timed out
-        self.team_arrived = ti.field(ti.i32, ())
-        self.team_stuck = ti.field(ti.i32, ())
+        self.team_arrived = field(ti.i32, ())
+        self.team_stuck = field(ti.i32, ())
         #: (2, TEAM_MAX + 1) i32, polygon (row 0) and beam (row 1) ranges of the team threads
-        self.team_bounds = ti.field(ti.i32, (2, TEAM_MAX + 1))
+        self.team_bounds = field(ti.i32, (2, TEAM_MAX + 1))
         #: (2,) i32, the number of polygons and of beams: the kernels' loop bounds
-        self.size = ti.field(ti.i32, 2)
+        self.size = field(ti.i32, 2)
         #: blocks between two steps in flight in the wavefront kernel (see wave_plan)
-        self.wave_lag = ti.field(ti.i32, ())
+        self.wave_lag = field(ti.i32, ())
         self._shape = self._shape_of((N, B, V, S))
         # on the CPU a parallel loop costs ~0.1 ms to launch here, and a sleeping thread
         # ~1 ms to wake: the team kernel pays that once per chunk of steps, at every size
