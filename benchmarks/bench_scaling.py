@@ -40,7 +40,6 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
     import taichi as ti
 
     import taichi_shrink
-    from taichi_shrink.engine.engine import WAVE_DEPTH
     from taichi_shrink.params import Params
     from taichi_shrink.simulation import Simulation
 
@@ -51,9 +50,10 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
         sim = Simulation([p], serial=True, team=threads)
         eps = 0.8 * p.eps_th
         sim.engine.advance(0, 500, 0.0, eps)
-        # whole sweeps of WAVE_DEPTH steps: in a partial last sweep the threads of its
-        # missing steps wait (a run's chunks are check_every = 200 steps, 25 sweeps)
-        steps = max(4 * WAVE_DEPTH, int(beam_steps / sim.model.n_beams) // WAVE_DEPTH * WAVE_DEPTH)
+        # whole sweeps of the wavefront kernel's depth: in a partial last sweep the threads
+        # of its missing steps wait (a run's chunks are check_every = 200 steps, 25 sweeps)
+        depth = sim.engine.wave_depth
+        steps = max(4 * depth, int(beam_steps / sim.model.n_beams) // depth * depth)
         sims[L] = [sim, 500, eps, steps]
     rates: dict[int, list[float]] = {L: [] for L in sizes}
     for r in range(rounds):

@@ -1,17 +1,18 @@
 """The wavefront kernel as it runs (the layer stored by levels, engine/order.py, blocks of
 WAVE_BLOCK polygons) against the same kernel with the layer in the model's order
 (``--other model``, the default) or in either order with blocks of N polygons
-(``--other levels:N``, ``--other model:N``), in one process on the same layer state (a
+(``--other levels:N``, ``--other model:N``), and with D steps swept together
+(``--other levels:N:D``) instead of the team's own depth, in one process on the same layer state (a
 batch of ``--batch`` samples, seeds 0, 1, ...): their launches alternate (the order flipped
 every round), so a slow spell of the shared machine hits both alike; prints the lag of
 each, the median throughput of each, and the median and quartiles of the per-round ratio.
 
-    python benchmarks/compare_orders.py [--L 320] [--batch 1] [--other model|levels:N|model:N]
+    python benchmarks/compare_orders.py [--L 320] [--batch 1] [--other model|levels:N|model:N|levels:N:D]
                                         [--threads 2] [--rounds 16] [--beam-steps 4e6]
 
 The layer is loaded like ``taichi-shrink bench`` does (a sudden strain of 0.8 eps_th and
 500 steps, so that beams break and cracks are open); each launch runs about
-``--beam-steps`` beam-steps (a multiple of WAVE_DEPTH steps). Both engines must end in
+``--beam-steps`` beam-steps (a multiple of the wavefront kernel's depth). Both engines must end in
 the same state, bit for bit (positions, broken_at), which is checked.
 """
 
@@ -35,12 +36,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--beam-steps", type=float, default=4e6)
     ap.add_argument("--batch", type=int, default=1)
     ap.add_argument("--other", default="model",
-                    help="the other engine: model (the model's order), or levels:N or model:N (blocks of N)")
+                    help="the other engine: model (the model's order), or levels:N or model:N (blocks of N), "
+                         "or levels:N:D, model:N:D (and D steps swept together)")
     args = ap.parse_args(argv)
-    storage, _, block = args.other.partition(":")
+    storage, _, rest = args.other.partition(":")
+    block, _, depth = rest.partition(":")
     if storage not in ("model", "levels") or (block and not (block.isdigit() and int(block) > 0)) \
-            or (storage == "levels" and not block):
-        ap.error(f"--other {args.other}: give model, levels:N or model:N (N a positive block size)")
+            or (depth and not (depth.isdigit() and int(depth) > 0)) or (storage == "levels" and not block):
+        ap.error(f"--other {args.other}: give model, levels:N, model:N, levels:N:D or model:N:D (N a positive "
+                 f"block size, D a positive number of steps)")
 
     import taichi_shrink
     from taichi_shrink.engine import Engine
@@ -49,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     from taichi_shrink.simulation import Simulation
 
     taichi_shrink.init(threads=args.threads)
-    other = ("the model's order" if storage == "model" else "by levels") + (f", blocks of {block}" if block else "")
+    other = ("the model's order" if storage == "model" else "by levels") + (f", blocks of {block}" if block else "") \
+        + (f", {depth} steps together" if depth else "")
     print(f"| L | lag as it runs [blocks of {engine_module.WAVE_BLOCK}] | lag, {other} | as it runs "
           f"[M beam-steps/s] | {other} | as it runs / {other}, median (quartiles) | as it runs faster |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
@@ -58,16 +63,18 @@ def main(argv: list[str] | None = None) -> int:
         p = ps[0]
         eps = 0.8 * p.eps_th
         sim = Simulation(ps, serial=True, team=args.threads)
-        default_block = engine_module.WAVE_BLOCK
-        try:                       # the block size is read when an engine is built and compiled
+        default_block, default_depth = engine_module.WAVE_BLOCK, engine_module.WAVE_DEPTH
+        try:                       # block size and depth are read when an engine is built and compiled
             if block:
                 engine_module.WAVE_BLOCK = int(block)
+            if depth:
+                engine_module.WAVE_DEPTH = int(depth)
             other_engine = Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts, serial=True,
                                   team=args.threads, storage=storage)
-            other_engine.advance(0, engine_module.WAVE_DEPTH, 0.0, eps)     # compiles its kernel
+            other_engine.advance(0, other_engine.wave_depth, 0.0, eps)     # compiles its kernel
             other_engine.reset()
         finally:
-            engine_module.WAVE_BLOCK = default_block
+            engine_module.WAVE_BLOCK, engine_module.WAVE_DEPTH = default_block, default_depth
         engines = {"levels": sim.engine, "model": other_engine}
         if not all(e.wave for e in engines.values()):
             print(f"| {L} x {args.batch} | | | (the wavefront kernel does not run for this layer) | | | |")

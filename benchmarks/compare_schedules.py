@@ -7,7 +7,7 @@ quartiles of the per-round ratio.
 
 The layer is loaded like ``taichi-shrink bench`` does (a sudden strain of 0.8 eps_th and
 500 steps, so that beams break and cracks are open); each launch runs about
-``--beam-steps`` beam-steps (a multiple of WAVE_DEPTH steps). Both engines must end in
+``--beam-steps`` beam-steps (a multiple of the wavefront kernel's depth). Both engines must end in
 the same state, bit for bit, which is checked.
 """
 
@@ -22,13 +22,13 @@ import numpy as np
 def time_alternated(engines: dict, n_beams: int, eps: float, rounds: int, beam_steps: float,
                     n0: int = 500) -> dict[str, list[float]]:
     """M beam-steps/s of each engine's launches, held at strain ``eps`` from step ``n0``:
-    launches of about ``beam_steps`` beam-steps (a multiple of WAVE_DEPTH steps), one per
-    engine per round, in an order flipped every round."""
+    launches of about ``beam_steps`` beam-steps (a multiple of every engine's wavefront
+    depth), one per engine per round, in an order flipped every round."""
+    import math
+
     import taichi as ti
 
-    from taichi_shrink.engine import engine as engine_module
-
-    depth = engine_module.WAVE_DEPTH
+    depth = math.lcm(*(e.wave_depth for e in engines.values()))
     steps = max(depth, int(beam_steps / n_beams) // depth * depth)
     t: dict[str, list[float]] = {k: [] for k in engines}
     n = n0
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
                                   serial=True, team=args.threads),
                    "team": sim.engine}
         blocks = -(-sim.model.n_polygons // engine_module.WAVE_BLOCK)
-        if blocks < engine_module.WAVE_DEPTH * lag:
+        if blocks < engines["wave"].wave_depth * lag:
             print(f"| {L} | no | (too few blocks for the wavefront) | | | |")
             continue
         engines["wave"].wave, engines["team"].wave = True, False

@@ -5,8 +5,8 @@ the ceiling, not a schedule to use.
     python benchmarks/probe_wave_reuse.py [--L 320] [--depths 8,16,32] [--lags 12,7,5,3] [--rounds 4]
 
 One layer, loaded as ``taichi-shrink bench`` loads it (a sudden strain of 0.8 eps_th and
-500 steps); one engine per depth (``WAVE_DEPTH``, set before the engine's kernel
-compiles), each run with every lag of ``--lags`` that its depth allows (lag x depth
+500 steps); one engine per depth (``WAVE_DEPTH``, which overrides the team's own depth,
+set before the engine's kernel compiles), each run with every lag of ``--lags`` that its depth allows (lag x depth
 blocks at most), the lag field set by hand. Every launch starts from the same state
 (positions, their derivatives and the beams' intact flags copied back) and runs
 ``--steps`` steps; launches alternate, the order reversed every round.
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
             ti.sync()
             rates[(d, g)].append(B * args.steps / (time.perf_counter() - t0) / 1e6)
     print(f"L = {args.L}: {model.n_polygons} polygons, {B} beams, {blocks} blocks of "
-          f"{engine_module.WAVE_BLOCK}; the layer's own lag {plan_lag} blocks, depth {default_depth} "
+          f"{engine_module.WAVE_BLOCK}; the layer's own lag {plan_lag} blocks, depth {sim.engine.wave_depth} "
           f"in use; {args.threads} threads, {args.steps} steps per launch, {args.rounds} rounds")
     print()
     print("| depth | lag | band per thread [polygons] | M beam-steps/s, median | rounds | states |")

@@ -92,7 +92,7 @@ def test_wavefront_schedule_orders_every_shared_polygon(L, batch, size, storage)
     for q in range(N):                                   # a polygon's own beams
         assert np.all(bi[first[q]:first[q + 1]] == q)
     size = engine_module.WAVE_BLOCK if size is None else size
-    depth = engine_module.WAVE_DEPTH
+    depth = engine_module.wave_depth(2)                  # a team of 2 threads sweeps 8 steps
     lag = 1 + -(-reach(model.beam_i, model.beam_j) // size)       # Engine.wave_plan's, for this size
     if size == engine_module.WAVE_BLOCK:
         assert lag == Engine.wave_plan(model)[0]

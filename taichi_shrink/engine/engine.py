@@ -41,7 +41,7 @@ from .order import level_order, reach, storage_model
 from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
-__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity"]
+__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth"]
 
 log = logging.getLogger(__name__)
 
@@ -50,12 +50,16 @@ TEAM_MAX = 8
 #: Taichi's CPU backend hands a parallel range-for out in blocks of at least 512
 #: iterations: the team kernel's loop gives each thread its own block
 TEAM_SPREAD = 512
-#: the wavefront kernel: polygons of a block, and steps swept through the layer together
-#: (8: each of 2 threads keeps a block for 4 steps; at L = 320 on 2 threads x1.12 over 4
-#: steps, and 16 no faster: benchmarks/OPTIMISATION.md 47; blocks of 128 polygons, with
-#: the layer stored by levels, x1.05-1.07 over 64 at L = 320 and 256: entry 58)
+#: the wavefront kernel: polygons of a block (128, with the layer stored by levels,
+#: x1.05-1.07 over 64 at L = 320 and 256: benchmarks/OPTIMISATION.md 58)
 WAVE_BLOCK = 128
-WAVE_DEPTH = 8
+#: and steps each team thread keeps a block for: the kernel sweeps
+#: WAVE_STEPS_PER_THREAD x team steps through the layer together (:func:`wave_depth`; 8 on
+#: 2 threads: x1.12 over 4 at L = 320, and 16 no faster: entry 47; 4 on 1 thread: x1.02
+#: over 8 at L = 320 and 256: entry 62)
+WAVE_STEPS_PER_THREAD = 4
+#: a number: that many steps swept together whatever the team (probes); None: the above
+WAVE_DEPTH: int | None = None
 #: the wavefront kernel runs for layers of at least this many polygons (L >= 256; at
 #: L = 80 slower than the team kernel, at L = 160 no faster: OPTIMISATION.md 43, 47)
 WAVE_MIN_POLYGONS = 1 << 16
@@ -70,6 +74,12 @@ TEAM_PATIENCE = 1 << 30
 TEAM_WATCH = 2.0
 TEAM_WATCH_LAUNCH = 0.1
 TEAM_SHARE = 0.75
+
+
+def wave_depth(team: int) -> int:
+    """Steps the wavefront kernel of a team of ``team`` threads sweeps through the layer
+    together: WAVE_STEPS_PER_THREAD per thread (or WAVE_DEPTH where it is set)."""
+    return int(WAVE_DEPTH) if WAVE_DEPTH is not None else WAVE_STEPS_PER_THREAD * max(1, int(team))
 
 
 def capacity(n: int) -> int:
@@ -208,6 +218,7 @@ class Engine:
         on_cpu = (current() or {}).get("arch", "cpu") == "cpu"
         self.serial = on_cpu if serial is None else bool(serial)
         self.team = self._team_size(team)     # the team kernel compiles for this many threads
+        self.wave_depth = wave_depth(self.team)   # steps the wavefront kernel sweeps together
         self._launched = set()                # the one-launch kernels run (compiled) so far
         self.load(model)
 
@@ -273,11 +284,11 @@ class Engine:
         # wavefront kernel runs, by levels (engine/order.py), which shortens its lag; the
         # fields' element k is the model's polygon _order[k], beam _beams[k]
         self._store, self._order, self._beams = model, None, None
-        lag, self.wave = self.wave_plan(model)
+        lag, self.wave = self.wave_plan(model, self.wave_depth)
         order = level_order(model) if self.wave and self.serial and self.storage == "levels" else None
         if order is not None:
             stored, beams = storage_model(model, order)
-            lag_s, wave_s = self.wave_plan(stored)
+            lag_s, wave_s = self.wave_plan(stored, self.wave_depth)
             if wave_s and lag_s < lag:
                 self._store, self._order, self._beams = stored, order, beams
                 self._inv_p, self._inv_b = np.argsort(order), np.argsort(beams)
@@ -309,8 +320,10 @@ class Engine:
         return np.searchsorted(owner, np.arange(model.n_polygons + 1), side="left").astype(np.int32)
 
     @staticmethod
-    def wave_plan(model: Model) -> tuple[int, bool]:
-        """The wavefront kernel's lag g [blocks] and whether it runs for this layer.
+    def wave_plan(model: Model, depth: int | None = None) -> tuple[int, bool]:
+        """The wavefront kernel's lag g [blocks] and whether it runs for this layer,
+        sweeping ``depth`` steps together (default: :func:`wave_depth` of the team a
+        default engine has).
 
         Beams reach at most H = max |j - i| polygons ahead of their owner (in the model's
         order up to two rows of the seed grid, as a cell can touch one two rows away; one
@@ -319,12 +332,14 @@ class Engine:
         touches the polygons up to H past its end: step n may work on block c once step
         n - 1 is g = 1 + ceil(H / WAVE_BLOCK) blocks ahead, and the two blocks then touch
         disjoint polygons. It runs for layers of WAVE_MIN_POLYGONS or more with at least
-        WAVE_DEPTH * g blocks (the sweep of the step WAVE_DEPTH later starts behind that of
-        the last step)."""
+        depth * g blocks (the sweep of the step ``depth`` later starts behind that of the
+        last step)."""
+        if depth is None:
+            depth = wave_depth(Engine._team_size(None))
         H = reach(model.beam_i, model.beam_j)
         lag = 1 + -(-H // WAVE_BLOCK)
         blocks = -(-model.n_polygons // WAVE_BLOCK)
-        return lag, blocks >= WAVE_DEPTH * lag and model.n_polygons >= WAVE_MIN_POLYGONS
+        return lag, blocks >= depth * lag and model.n_polygons >= WAVE_MIN_POLYGONS
 
     @staticmethod
     def _team_size(team: int | None) -> int:
@@ -488,10 +503,10 @@ class Engine:
     @ti.kernel
     def _advance_wave(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
         """``count`` time steps in one launch, swept through the layer as a wavefront of
-        WAVE_DEPTH steps: while step n works on block c (of WAVE_BLOCK polygons), step
-        n - 1 works on block c + g, step n - 2 on c + 2 g, ... (g: :meth:`wave_plan`),
-        and the step WAVE_DEPTH later starts at the bottom of the layer as step n leaves
-        its top. Step m of the chunk (m = k D + s, D = WAVE_DEPTH) works on block c at
+        D = :attr:`wave_depth` steps: while step n works on block c (of WAVE_BLOCK
+        polygons), step n - 1 works on block c + g, step n - 2 on c + 2 g, ... (g:
+        :meth:`wave_plan`), and the step D later starts at the bottom of the layer as step
+        n leaves its top. Step m of the chunk (m = k D + s) works on block c at
         sweep position c + s g + k B (B blocks; B >= D g). A block is the team kernel's
         pass on it: its own beams (breaking check of the step before, force or contact),
         then its polygons (gather, correct, predict). The blocks of one sweep position
@@ -502,7 +517,7 @@ class Engine:
         step. Every element is computed by the same functions, from the same values, as
         in :meth:`step`."""
         T = ti.static(self.team)
-        D = ti.static(WAVE_DEPTH)
+        D = ti.static(self.wave_depth)
         for t in range(T * ti.static(TEAM_SPREAD)):
             if t % ti.static(TEAM_SPREAD) == 0:
                 w = t // ti.static(TEAM_SPREAD)
