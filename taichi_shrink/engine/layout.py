@@ -13,9 +13,10 @@ addresses 4 KiB apart share a set) and one set of the 16-way L2 (2 MiB, addresse
 
 :class:`StaggeredFields` creates the fields with a gap of whole cache lines before each
 array, so that array k starts at cache line ``(k * STAGGER) % 64`` of a 4 KiB page: no two
-of the first 64 arrays share a starting set. The gaps add at most 63 lines (4,032 bytes)
-per array, about 100 KiB per engine. Nothing else changes: the fields keep their shapes,
-and the kernels and results are the same bit for bit.
+of the first 64 arrays share a starting set. A gap is less than 4 KiB, so an engine's 46
+arrays gain less than 184 KiB (90 KB at L = 80: 1,125 instead of 1,111 bytes per polygon).
+Nothing else changes: the fields keep their shapes, and the kernels and results are the
+same bit for bit.
 """
 
 from __future__ import annotations
