@@ -22,18 +22,14 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from compare_schedules import time_alternated  # noqa: E402
+from compare_schedules import alternation_args, ratio_cells, same_state, time_alternated  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--L", default="320")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--rounds", type=int, default=16)
-    ap.add_argument("--beam-steps", type=float, default=4e6)
+    alternation_args(ap, "320", 16)
     ap.add_argument("--batch", type=int, default=1)
     ap.add_argument("--other", default="model",
                     help="the other engine: model (the model's order), or levels:N or model:N (blocks of N), "
@@ -83,16 +79,10 @@ def main(argv: list[str] | None = None) -> int:
         for e in engines.values():
             e.advance(0, 500, 0.0, eps)
         t = time_alternated(engines, sim.model.n_beams, eps, args.rounds, args.beam_steps)
-        a, b = engines["levels"], engines["model"]
-        same = np.array_equal(a.get_q(0), b.get_q(0)) and all(
-            np.array_equal(x, y, equal_nan=True) for x, y in zip(a.broken(), b.broken()))
-        if not same:
+        if not same_state(engines["levels"], engines["model"]):
             raise SystemExit(f"L = {L}: the two engines' states differ")
-        ratio = np.array(t["levels"]) / np.array(t["model"])
-        q1, q3 = np.quantile(ratio, [0.25, 0.75])
-        print(f"| {L} x {args.batch} | {lags['levels']} | {lags['model']} | {np.median(t['levels']):.1f} | "
-              f"{np.median(t['model']):.1f} | {np.median(ratio):.3f} ({q1:.3f}–{q3:.3f}) | "
-              f"{(ratio > 1).sum()} of {ratio.size} |", flush=True)
+        print(f"| {L} x {args.batch} | {lags['levels']} | {lags['model']} | " + ratio_cells(t, "levels", "model"),
+              flush=True)
     return 0
 
 

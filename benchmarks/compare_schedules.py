@@ -44,12 +44,33 @@ def time_alternated(engines: dict, n_beams: int, eps: float, rounds: int, beam_s
     return t
 
 
+def alternation_args(ap: argparse.ArgumentParser, sizes: str, rounds: int) -> None:
+    """The options every benchmark built on :func:`time_alternated` takes."""
+    ap.add_argument("--L", default=sizes)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=rounds)
+    ap.add_argument("--beam-steps", type=float, default=4e6)
+
+
+def same_state(a, b) -> bool:
+    """Whether two engines hold the same state, bit for bit: positions and broken_at."""
+    return np.array_equal(a.get_q(0), b.get_q(0)) and all(
+        np.array_equal(x, y, equal_nan=True) for x, y in zip(a.broken(), b.broken()))
+
+
+def ratio_cells(t: dict[str, list[float]], a: str, b: str) -> str:
+    """Table cells of a :func:`time_alternated` result: the median throughput of a and of
+    b, the median (quartiles) of the per-round ratio a / b, and in how many rounds a was
+    faster."""
+    ratio = np.array(t[a]) / np.array(t[b])
+    q1, q3 = np.quantile(ratio, [0.25, 0.75])
+    return (f"{np.median(t[a]):.1f} | {np.median(t[b]):.1f} | {np.median(ratio):.3f} ({q1:.3f}–{q3:.3f}) | "
+            f"{(ratio > 1).sum()} of {ratio.size} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--L", default="80,160,320")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--rounds", type=int, default=16)
-    ap.add_argument("--beam-steps", type=float, default=4e6)
+    alternation_args(ap, "80,160,320", 16)
     args = ap.parse_args(argv)
 
     import taichi_shrink
@@ -79,14 +100,9 @@ def main(argv: list[str] | None = None) -> int:
         for e in engines.values():
             e.advance(0, 500, 0.0, eps)
         t = time_alternated(engines, sim.model.n_beams, eps, args.rounds, args.beam_steps)
-        same = (np.array_equal(engines["wave"].get_q(0), engines["team"].get_q(0))
-                and np.array_equal(engines["wave"].beam_intact.to_numpy(), engines["team"].beam_intact.to_numpy()))
-        if not same:
+        if not same_state(engines["wave"], engines["team"]):
             raise SystemExit(f"L = {L}: the two kernels' states differ")
-        ratio = np.array(t["wave"]) / np.array(t["team"])
-        q1, q3 = np.quantile(ratio, [0.25, 0.75])
-        print(f"| {L} | {'yes' if default else 'no'} | {np.median(t['wave']):.1f} | {np.median(t['team']):.1f} | "
-              f"{np.median(ratio):.3f} ({q1:.3f}–{q3:.3f}) | {(ratio > 1).sum()} of {ratio.size} |", flush=True)
+        print(f"| {L} | {'yes' if default else 'no'} | " + ratio_cells(t, "wave", "team"), flush=True)
     return 0
 
 
