@@ -222,6 +222,27 @@ def test_live_output_movie_and_snapshots(ti_cpu, lattice, tmp_path):
     assert still.shape[0] == 256 and still.shape[1] > 256          # with the colour bar
 
 
+def test_prepare_compiles_what_the_run_draws_with(ti_cpu, lattice, tmp_path, monkeypatch):
+    """After prepare(), movie frames and stills are drawn without compiling a kernel (the
+    first frame of a movie would otherwise compile the yuv420p drawing inside the run)."""
+    from taichi.lang import kernel_impl
+    live = LiveOutput(lattice, 0.03, movie=tmp_path / "m.mp4", frame_every=0.01, mode="strain",
+                      snapshot_at=(0.02,), snapshot_dir=tmp_path, until=0.03)
+    live.prepare()
+    compiled = []
+    materialize = kernel_impl.Kernel.materialize
+
+    def counted(self, key=None, args=None, arg_features=None):     # called at every launch
+        if (key or (self.func, 0, self.autodiff_mode)) not in self.compiled_kernels:
+            compiled.append(self.func.__name__)
+        return materialize(self, key=key, args=args, arg_features=arg_features)
+
+    monkeypatch.setattr(kernel_impl.Kernel, "materialize", counted)
+    drive(live, fake_states(lattice, until=0.03))
+    assert live.n_frames == 4 and len(live.written) == 1
+    assert compiled == [], compiled
+
+
 def test_default_frame_interval_and_identical_stills(ti_cpu, lattice, tmp_path):
     outs = []
     for k in range(2):

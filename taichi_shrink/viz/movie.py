@@ -440,13 +440,20 @@ class LiveOutput:
             log.info("wrote snapshot %s (strain %.6g)", path, strain)
 
     def prepare(self) -> "LiveOutput":
-        """Validate, build the renderer and compile its kernels now (one throw-away frame of
-        the rest state), so that none of it falls inside the simulation's timing. Needs
-        Taichi initialised. Optional: the first :meth:`update` does it otherwise."""
+        """Validate, build the renderer and compile the kernels the run will draw with now,
+        so that none of it falls inside the simulation's timing: throw-away frames of the
+        rest state, drawn as a movie frame (with its yuv420p planes) when there is a movie
+        and as a still when stills are due. Needs Taichi initialised. Optional: the first
+        :meth:`update` does it otherwise."""
         self.validate()
-        if self._writer is not None or self._pending:
-            b = self.lattice.n_beams
-            self._get_renderer().render(self.mode, beam_strain=np.zeros(b), broken=np.zeros(b, dtype=bool))
+        b = self.lattice.n_beams
+        rest = dict(beam_strain=np.zeros(b), broken=np.zeros(b, dtype=bool))
+        if self._writer is not None:
+            renderer = self._get_renderer()
+            planes = np.empty(yuv420p_size(renderer.height, renderer.width), dtype=np.uint8)
+            renderer.render(self.mode, yuv=planes, **rest)
+        if self._pending:
+            self._get_renderer().render(self.mode, colorbar=(self.mode == "strain"), **rest)
         return self
 
     def _get_renderer(self):
