@@ -3,7 +3,8 @@ and precisions, each configuration in its own process (Taichi starts once per pr
 
     python benchmarks/bench_table.py --out benchmarks/bench_table.md [--rounds 3]
 
-Every row is measured with breaking active (strain 0.8 eps_th after a sudden load);
+Every row is measured with breaking active (strain 0.8 eps_th after a sudden load and
+``WARMUP`` untimed steps);
 the L = 80 rows also time the numpy reference step in the same process (ratio column).
 
 This host's speed drifts by tens of per cent within minutes, so one pass over the rows
@@ -23,11 +24,18 @@ import tempfile
 from pathlib import Path
 
 
+#: untimed steps after the sudden load, the same for every row (``taichi-shrink bench``'s
+#: default), so that no row is timed in the first burst of breaking that follows the load
+#: (a quarter of the timed steps, as before, left the large layers, whose timed runs are
+#: short, 100 steps at L = 320)
+WARMUP = 500
+
+
 def bench(L, batch, threads, precision, steps, baseline=False, mode="auto", strain_ratio=0.8):
     with tempfile.NamedTemporaryFile(suffix=".json") as f:
         cmd = [sys.executable, "-m", "taichi_shrink.cli", "bench", "--L", str(L), "--batch", str(batch),
                "--threads", str(threads), "--precision", precision, "--steps", str(steps),
-               "--warmup", str(max(100, steps // 4)), "--mode", mode, "--strain-ratio", str(strain_ratio),
+               "--warmup", str(WARMUP), "--mode", mode, "--strain-ratio", str(strain_ratio),
                "--json", f.name] + (["--baseline"] if baseline else [])
         subprocess.run(cmd, check=True, capture_output=True)
         return json.loads(Path(f.name).read_text())
