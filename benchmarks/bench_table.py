@@ -75,7 +75,7 @@ def main() -> None:
         ap.error(f"--rounds {args.rounds}: allowed: an integer >= 1")
     if args.from_json:
         rows = json.loads(Path(args.from_json).read_text())
-        write_table(rows, max(len(r.get("beam_steps_per_s_rounds", [0])) for r in rows), args.out)
+        write_table(rows, len(rows[0]["beam_steps_per_s_rounds"]), args.out)
         return
     configs = configurations(args)
     runs: list[list[dict]] = [[] for _ in configs]
@@ -122,10 +122,9 @@ def write_table(rows: list[dict], rounds: int, out: str) -> None:
             + "| bytes/polygon | numpy ratio |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
-        rates = sorted(r.get("beam_steps_per_s_rounds", [r["beam_steps_per_s"]]))
-        steps = r.get("steps_per_s_rounds") or [b / r["beams"] for b in rates]
+        rates = sorted(r["beam_steps_per_s_rounds"])
         ratio = f"{r['ratio_vs_numpy']:.0f}x ({r['numpy_beam_steps_per_s'] / 1e6:.2f} M)" if "ratio_vs_numpy" in r else ""
-        rate = (f"{max(steps):.0f} | {rates[-1] / 1e6:.1f} | {statistics.median(rates) / 1e6:.1f} | "
+        rate = (f"{max(r['steps_per_s_rounds']):.0f} | {rates[-1] / 1e6:.1f} | {statistics.median(rates) / 1e6:.1f} | "
                 f"{rates[0] / 1e6:.1f}") if several else f"{r['steps_per_s']:.0f} | {r['beam_steps_per_s'] / 1e6:.1f}"
         lines.append(f"| {r['L']} | {r['batch']} | {r['threads']} | {r['precision']} | {r['mode']} | "
                      f"{rate} | {r['bytes_per_polygon']:.0f} | {ratio} |")

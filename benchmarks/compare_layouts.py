@@ -22,7 +22,7 @@ from pathlib import Path
 
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from compare_schedules import alternation_args, ratio_cells, same_state, time_alternated  # noqa: E402
+from compare_schedules import alternation_args, bench_layer, race, ratio_cells, twin_engine  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,27 +32,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     import taichi_shrink
-    from taichi_shrink.engine import Engine
-    from taichi_shrink.params import Params
-    from taichi_shrink.simulation import Simulation
 
     taichi_shrink.init(threads=args.threads)
     print("| L | kernel | staggered [M beam-steps/s] | back to back | staggered / back to back, "
           "median (quartiles) | staggered faster |")
     print("|---:|---|---:|---:|---:|---:|")
     for L in (int(x) for x in args.L.split(",")):
-        ps = [Params(L=L, seed=s) for s in range(args.batch)]
-        p = ps[0]
-        eps = 0.8 * p.eps_th
-        sim = Simulation(ps, serial=True, team=args.threads)
-        other = Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts, serial=True,
-                       team=args.threads, stagger=False)
-        engines = {"staggered": sim.engine, "back to back": other}
-        for e in engines.values():
-            e.advance(0, 500, 0.0, eps)
-        t = time_alternated(engines, sim.model.n_beams, eps, args.rounds, args.beam_steps)
-        if not same_state(sim.engine, other):
-            raise SystemExit(f"L = {L}: the two engines' states differ")
+        sim, eps = bench_layer(L, args.batch, args.threads)
+        other = twin_engine(sim, args.threads, stagger=False)
+        t = race({"staggered": sim.engine, "back to back": other}, sim.model.n_beams, eps, args, L)
         kernel = "wavefront" if sim.engine.wave else "team"
         print(f"| {L} x {args.batch} | {kernel} | " + ratio_cells(t, "staggered", "back to back"), flush=True)
         del sim, other

@@ -24,7 +24,7 @@ from pathlib import Path
 
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from compare_schedules import alternation_args, ratio_cells, same_state, time_alternated  # noqa: E402
+from compare_schedules import alternation_args, bench_layer, race, ratio_cells, twin_engine  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,10 +43,7 @@ def main(argv: list[str] | None = None) -> int:
                  f"block size, D a positive number of steps)")
 
     import taichi_shrink
-    from taichi_shrink.engine import Engine
     from taichi_shrink.engine import engine as engine_module
-    from taichi_shrink.params import Params
-    from taichi_shrink.simulation import Simulation
 
     taichi_shrink.init(threads=args.threads)
     other = ("the model's order" if storage == "model" else "by levels") + (f", blocks of {block}" if block else "") \
@@ -55,18 +52,14 @@ def main(argv: list[str] | None = None) -> int:
           f"[M beam-steps/s] | {other} | as it runs / {other}, median (quartiles) | as it runs faster |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
     for L in (int(x) for x in args.L.split(",")):
-        ps = [Params(L=L, seed=s) for s in range(args.batch)]
-        p = ps[0]
-        eps = 0.8 * p.eps_th
-        sim = Simulation(ps, serial=True, team=args.threads)
+        sim, eps = bench_layer(L, args.batch, args.threads)
         default_block, default_depth = engine_module.WAVE_BLOCK, engine_module.WAVE_DEPTH
         try:                       # block size and depth are read when an engine is built and compiled
             if block:
                 engine_module.WAVE_BLOCK = int(block)
             if depth:
                 engine_module.WAVE_DEPTH = int(depth)
-            other_engine = Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts, serial=True,
-                                  team=args.threads, storage=storage)
+            other_engine = twin_engine(sim, args.threads, storage=storage)
             other_engine.advance(0, other_engine.wave_depth, 0.0, eps)     # compiles its kernel
             other_engine.reset()
         finally:
@@ -76,11 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {L} x {args.batch} | | | (the wavefront kernel does not run for this layer) | | | |")
             continue
         lags = {k: int(e.wave_lag[None]) for k, e in engines.items()}
-        for e in engines.values():
-            e.advance(0, 500, 0.0, eps)
-        t = time_alternated(engines, sim.model.n_beams, eps, args.rounds, args.beam_steps)
-        if not same_state(engines["levels"], engines["model"]):
-            raise SystemExit(f"L = {L}: the two engines' states differ")
+        t = race(engines, sim.model.n_beams, eps, args, L)
         print(f"| {L} x {args.batch} | {lags['levels']} | {lags['model']} | " + ratio_cells(t, "levels", "model"),
               flush=True)
     return 0

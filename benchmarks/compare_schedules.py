@@ -44,6 +44,40 @@ def time_alternated(engines: dict, n_beams: int, eps: float, rounds: int, beam_s
     return t
 
 
+def bench_layer(L: int, batch: int, threads: int):
+    """The layer ``taichi-shrink bench`` times: a batch of ``batch`` samples of size L
+    (seeds 0, 1, ...) on the team or wavefront kernel of ``threads`` threads, and the
+    strain it is held at, 0.8 eps_th: (simulation, strain)."""
+    from taichi_shrink.params import Params
+    from taichi_shrink.simulation import Simulation
+
+    ps = [Params(L=L, seed=s) for s in range(batch)]
+    return Simulation(ps, serial=True, team=threads), 0.8 * ps[0].eps_th
+
+
+def twin_engine(sim, threads: int, **options):
+    """A second engine on ``sim``'s layer, built like its own but for ``options``
+    (``stagger``, ``storage``: the Engine constructor's)."""
+    from taichi_shrink.engine import Engine
+
+    p = sim.params[0]
+    return Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts, serial=True, team=threads,
+                  **options)
+
+
+def race(engines: dict, n_beams: int, eps: float, args: argparse.Namespace, L: int) -> dict[str, list[float]]:
+    """Load the two ``engines`` like ``taichi-shrink bench`` does (a sudden strain ``eps``
+    and 500 steps, so that beams break and cracks are open), time them with
+    :func:`time_alternated` (``args``: :func:`alternation_args`), and stop unless they end
+    in the same state bit for bit."""
+    for e in engines.values():
+        e.advance(0, 500, 0.0, eps)
+    t = time_alternated(engines, n_beams, eps, args.rounds, args.beam_steps)
+    if not same_state(*engines.values()):
+        raise SystemExit(f"L = {L}: the two engines' states differ")
+    return t
+
+
 def alternation_args(ap: argparse.ArgumentParser, sizes: str, rounds: int) -> None:
     """The options every benchmark built on :func:`time_alternated` takes."""
     ap.add_argument("--L", default=sizes)
@@ -74,34 +108,23 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     import taichi_shrink
-    from taichi_shrink.engine import Engine
     from taichi_shrink.engine import engine as engine_module
-    from taichi_shrink.params import Params
-    from taichi_shrink.simulation import Simulation
 
     taichi_shrink.init(threads=args.threads)
     print("| L | wavefront by default | wavefront [M beam-steps/s] | team kernel | "
           "wavefront / team, median (quartiles) | wavefront faster |")
     print("|---:|:---:|---:|---:|---:|---:|")
     for L in (int(x) for x in args.L.split(",")):
-        p = Params(L=L, seed=0)
-        eps = 0.8 * p.eps_th
-        sim = Simulation([p], serial=True, team=args.threads)
+        sim, eps = bench_layer(L, 1, args.threads)
         default = sim.engine.wave
         lag = int(sim.engine.wave_lag[None])      # the engine's (a large layer stored by levels)
-        engines = {"wave": Engine(sim.model, p.dt, p.integrator, p.tension_only, p.contacts,
-                                  serial=True, team=args.threads),
-                   "team": sim.engine}
+        engines = {"wave": twin_engine(sim, args.threads), "team": sim.engine}
         blocks = -(-sim.model.n_polygons // engine_module.WAVE_BLOCK)
         if blocks < engines["wave"].wave_depth * lag:
             print(f"| {L} | no | (too few blocks for the wavefront) | | | |")
             continue
         engines["wave"].wave, engines["team"].wave = True, False
-        for e in engines.values():
-            e.advance(0, 500, 0.0, eps)
-        t = time_alternated(engines, sim.model.n_beams, eps, args.rounds, args.beam_steps)
-        if not same_state(engines["wave"], engines["team"]):
-            raise SystemExit(f"L = {L}: the two kernels' states differ")
+        t = race(engines, sim.model.n_beams, eps, args, L)
         print(f"| {L} | {'yes' if default else 'no'} | " + ratio_cells(t, "wave", "team"), flush=True)
     return 0
 

@@ -118,8 +118,7 @@ def _field_bytes(eng) -> int:
                 width = 8 if "64" in str(f.dtype) else 4
                 comps = int(np.prod(getattr(f, "n", 1) * getattr(f, "m", 1))) if hasattr(f, "n") else 1
                 total += n * width * comps
-    layout = getattr(eng, "layout", None)          # the gaps between the arrays (engine/layout.py)
-    return total + (layout.pad_bytes if layout is not None else 0)
+    return total + eng.layout.pad_bytes            # the gaps between the arrays (engine/layout.py)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
