@@ -8,6 +8,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from .errors import OutputPathError
+
 __all__ = ["atomic_write"]
 
 
@@ -15,9 +17,14 @@ __all__ = ["atomic_write"]
 def atomic_write(path: str | Path, *, hidden: bool = False) -> Iterator[str]:
     """Yield a temporary file name in ``path``'s folder. When the block ends without an
     error the file gets an ordinary mode (0666 less the umask; mkstemp makes 0600) and is
-    renamed to ``path``; on any error (or interrupt) it is removed and ``path`` is untouched."""
+    renamed to ``path``; on any error (or interrupt) it is removed and ``path`` is untouched.
+    An OSError while the file is made or written (a full disk, a folder that refuses new
+    files) comes out as :class:`~taichi_shrink.errors.OutputPathError` naming ``path``."""
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=("." if hidden else "") + p.name + ".", suffix=".tmp", dir=p.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=("." if hidden else "") + p.name + ".", suffix=".tmp", dir=p.parent)
+    except OSError as exc:
+        raise OutputPathError(f"output file {str(p)!r} cannot be written: {exc.strerror or exc}") from None
     os.close(fd)
     try:
         yield tmp
@@ -25,9 +32,12 @@ def atomic_write(path: str | Path, *, hidden: bool = False) -> Iterator[str]:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, p)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError):        # the disk filled, the folder went away, ...
+            raise OutputPathError(f"output file {str(p)!r} cannot be written: {exc.strerror or exc}; "
+                                  "nothing was left under that name") from exc
         raise

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +25,8 @@ from .errors import InputFileError, ParameterError
 from .params import Params
 
 __all__ = ["Lattice", "build_lattice", "voronoi_lattice", "random_seeds", "load_seeds",
-           "polygon_geometry", "draw_thresholds", "seed_streams"]
+           "polygon_geometry", "draw_thresholds", "seed_streams", "check_memory", "memory_needed",
+           "physical_memory"]
 
 
 @dataclass
@@ -318,9 +320,52 @@ def voronoi_lattice(seeds: np.ndarray, L: int, edge_tol: float = 1e-9) -> Lattic
         beam_j=bj[order].astype(np.int32), beam_edge=edge[order])
 
 
+#: memory for building one lattice [bytes per polygon], at its peak: 626 MB more for L = 320
+#: than for L = 160 (peak resident sizes, ``/usr/bin/time -f %M``), rounded up
+BUILD_BYTES_PER_POLYGON = 9_000
+#: memory a run holds per polygon of each sample [bytes]: its lattice, layer and engine
+#: fields; 166 MB more for a batch of 8 L = 80 samples than for one, rounded up
+HELD_BYTES_PER_POLYGON = 4_000
+
+
+def physical_memory() -> int | None:
+    """This machine's physical memory [bytes], or None where the OS does not say."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory_needed(L: int, samples: int = 1) -> int:
+    """Memory [bytes] that building and running ``samples`` layers of L x L polygons at once
+    takes, at most (one lattice built at a time)."""
+    return L * L * (BUILD_BYTES_PER_POLYGON + HELD_BYTES_PER_POLYGON * samples)
+
+
+def check_memory(L: int, samples: int = 1) -> None:
+    """Stop with a ParameterError naming L (or the batch) when building and running
+    ``samples`` layers of L x L polygons would need more memory than the machine has,
+    instead of failing deep inside numpy or swapping."""
+    total = physical_memory()
+    n = L * L
+    need = memory_needed(L, samples)
+    if total is None or need <= total:
+        return
+    gib = f"about {need / 2**30:,.0f} GiB, and the machine has {total / 2**30:.0f} GiB"
+    one = BUILD_BYTES_PER_POLYGON + HELD_BYTES_PER_POLYGON
+    if samples == 1 or n * one > total:
+        largest = math.isqrt(total // one)
+        raise ParameterError(f"parameter 'L' = {L} is too large for this machine: a layer of {n:,} polygons "
+                             f"needs {gib}; allowed here: 3 <= L <= {largest}")
+    most = (total // n - BUILD_BYTES_PER_POLYGON) // HELD_BYTES_PER_POLYGON
+    raise ParameterError(f"parameter 'batch' = {samples} is too large for this machine: {samples} samples of "
+                         f"L = {L} need {gib}; allowed here: at most {most} samples of that size")
+
+
 def build_lattice(params: Params) -> Lattice:
     """The lattice of a run: the user's seeds file if ``params.seeds`` is set, else the
     random lattice of (L, a) drawn from ``params.seed``."""
+    check_memory(params.L)
     if params.seeds is not None:
         pts = load_seeds(params.seeds, params.L)
     else:

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,6 +95,15 @@ def check_writable(path: str | Path, what: str = "output file") -> Path:
         raise OutputPathError(f"{what} {str(p)!r} cannot be written: {exc.strerror or exc}") from None
     if not os.access(parent, os.W_OK):
         raise OutputPathError(f"{what} {str(p)!r} cannot be written: no write permission in {str(parent)!r}")
+    # os.access answers from the permission bits, which do not bind root, and knows nothing
+    # of file systems that refuse new files (/proc, a full disk's quota): create one to see
+    try:
+        fd, probe = tempfile.mkstemp(prefix="." + p.name + ".", suffix=".probe", dir=parent)
+    except OSError as exc:
+        raise OutputPathError(f"{what} {str(p)!r} cannot be written: no file can be created in "
+                              f"{str(parent)!r} ({exc.strerror or exc})") from None
+    os.close(fd)
+    os.unlink(probe)
     return p
 
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from .engine import Engine, SampleSpec, assemble
 from .errors import NumericalInstabilityError, ParameterError
-from .lattice import Lattice, build_lattice, draw_thresholds
+from .lattice import Lattice, build_lattice, check_memory, draw_thresholds
 from .params import Params
 from .runfile import RunData, check_writable, versions, write_run
 from .runtime import current, init
@@ -102,6 +102,8 @@ class Simulation:
         plist = [params] if isinstance(params, Params) else list(params)
         if not plist:
             raise ParameterError("a batch needs at least one sample")
+        if lattices is None:
+            check_memory(max(p.L for p in plist), len(plist))
         self.params = plist
         p0 = plist[0]
         if current() is None:
@@ -474,6 +476,7 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
     params = list(params)
     if not params:
         raise ParameterError("a batch needs at least one sample")
+    check_memory(max(p.L for p in params), len(params))
     lattices = [build_lattice(p) for p in params]
     engine = _reusable_engine(params[0], Engine.counts_of(lattices), serial, team)
     sim = Simulation(params, lattices, serial=serial, team=team, engine=engine)

@@ -31,6 +31,7 @@ def test_run_end_to_end_with_config_and_override(ti_f64, tmp_path, capsys):
 @pytest.mark.parametrize("argv, words", [
     (["--delta", "1.5"], ["'delta'", "1.5", "0 <= delta <= 1"]),
     (["--L", "-3"], ["'L'", "-3"]),
+    (["--L", "100000"], ["'L'", "100000", "too large for this machine", "3 <= L <= "]),
     (["--E=-1e9"], ["'E'", "0 < E"]),
     (["--dt", "0"], ["'dt'"]),
     (["--seeds", "/no/such/seeds.npy"], ["seeds file", "/no/such/seeds.npy"]),
@@ -55,6 +56,10 @@ def test_unknown_config_key_and_unwritable_output(ti_f64, tmp_path, capsys):
     assert "'stiffness'" in err and "known parameters" in err
     assert main(["run", "--L", "6", "--out", "/proc/no/r.h5"]) == 2
     assert "/proc/no/r.h5" in capsys.readouterr().err
+    # a folder that exists and passes os.access (for root) but refuses new files
+    assert main(["run", "--L", "6", "--out", "/proc/r.h5"]) == 2
+    err = capsys.readouterr().err
+    assert "/proc/r.h5" in err and "cannot be written" in err and len(err.strip().splitlines()) == 1, err
     unreadable = tmp_path / "seeds.csv"
     unreadable.write_text("x,y\nfoo,bar\n")
     assert main(["run", "--L", "6", "--seeds", str(unreadable), "--out", str(tmp_path / "r.h5")]) == 2
@@ -166,3 +171,23 @@ def test_default_threads_are_the_cores_the_process_may_run_on(tmp_path):
         results[cpus] = json.loads(out.read_text())
     assert (results["0"]["threads"], results["0"]["team"]) == (1, 1)
     assert (results["0,1"]["threads"], results["0,1"]["team"]) == (2, 2)
+
+
+def test_a_failed_atomic_write_names_the_file_and_leaves_nothing(tmp_path):
+    """An OSError while the file is written or moved into place comes out as an
+    OutputPathError naming the target; the temporary file is gone, the target untouched."""
+    from taichi_shrink.atomic import atomic_write
+    from taichi_shrink.errors import OutputPathError
+    target = tmp_path / "out.csv"
+    target.mkdir()
+    (target / "keep").write_text("x")            # os.replace onto a non-empty folder fails
+    with pytest.raises(OutputPathError, match="out.csv"):
+        with atomic_write(target) as tmp:
+            with open(tmp, "w") as fh:
+                fh.write("a,b\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.csv"]
+    assert (target / "keep").read_text() == "x"
+    with pytest.raises(ValueError, match="not an OSError"):    # other errors pass unchanged
+        with atomic_write(tmp_path / "other.csv"):
+            raise ValueError("not an OSError")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.csv"]

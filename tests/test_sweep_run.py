@@ -24,6 +24,7 @@ import h5py
 import numpy as np
 import pytest
 
+from taichi_shrink.errors import ParameterError
 from taichi_shrink.runfile import read_run
 from taichi_shrink.sweep import MANIFEST, read_manifest
 from taichi_shrink.sweep.runner import CLAIMS, CHECKPOINTS
@@ -243,6 +244,9 @@ def _free_port() -> int:
     (["--L", "6", "--delta", "0,1.5", "--samples", "3"], ["'delta'", "1.5", "0 <= delta <= 1"]),
     (["--L", "6", "--delta", "0,0.5", "--samples", "0"], ["'--samples'", "0", ">= 1"]),
     (["--L", "6", "--delta", "0,0.5"], ["'--samples'", "missing"]),
+    (["--L", "6", "--seeds", "/no/such/seeds.npy", "--samples", "2"], ["seeds file", "/no/such/seeds.npy"]),
+    (["--L", "6,100000", "--samples", "1"], ["'L'", "100000", "too large for this machine"]),
+    (["--L", "4,6", "--seeds", "SEEDS_L6", "--samples", "1"], ["seeds file", "outside the sample (0, 4)^2"]),
     (["--L", "6", "--delta", "0", "--samples", "2", "--batch", "0"], ["'--batch'", ">= 1"]),
     (["--L", "6", "--delta", "0", "--samples", "2", "--scheduler", "tcp://127.0.0.1:PORT",
       "--scheduler-timeout", "2"], ["'--scheduler'", "tcp://127.0.0.1:", "cannot be reached", "--workers"]),
@@ -251,6 +255,10 @@ def test_bad_input_one_line_nothing_written(tmp_path, capsys, argv, words):
     if "--scheduler" in argv:
         pytest.importorskip("distributed")
         argv = [a.replace("PORT", str(_free_port())) for a in argv]
+    if "SEEDS_L6" in argv:                           # seeds that fit L = 6 but not L = 4
+        seeds = tmp_path / "seeds.txt"
+        np.savetxt(seeds, np.random.default_rng(0).uniform(0.5, 5.5, (36, 2)))
+        argv = [str(seeds) if a == "SEEDS_L6" else a for a in argv]
     out = tmp_path / "never"
     rc = cli("sweep", *argv, "--out", str(out), "-q")
     err = capsys.readouterr().err.strip()
@@ -259,6 +267,29 @@ def test_bad_input_one_line_nothing_written(tmp_path, capsys, argv, words):
     for w in words:
         assert w in err, err
     assert not out.exists()
+
+
+def test_runs_beyond_the_memory_stop_before_the_sweep(tmp_path, capsys, monkeypatch):
+    """With the machine's memory made 100 MB: one L = 60 run fits (3,600 polygons at
+    13 kB each, 47 MB), and so does one batch of four (90 MB); four at once on two or four
+    workers do not (122 and 187 MB: each worker builds a lattice at the same time)."""
+    import taichi_shrink.lattice as lattice
+    monkeypatch.setattr(lattice, "physical_memory", lambda: 100 * 10**6)
+    out = tmp_path / "never"
+    args = ("--L", "60", "--delta", "0", "--samples", "4", "--until", "1e-4", "--out", str(out), "-q")
+    assert cli("sweep", *args, "--workers", "2", "--batch", "2") == 2
+    err = capsys.readouterr().err.strip()
+    assert "'--workers' = 2 and '--batch' = 2" in err and "4 runs of L = 60 at once" in err and "\n" not in err
+    assert not out.exists()
+    assert lattice.memory_needed(60, 1) < 100 * 10**6 < lattice.memory_needed(60, 4) + lattice.memory_needed(60, 0)
+    from taichi_shrink.params import Params
+    from taichi_shrink.sweep import SweepSpec
+    from taichi_shrink.sweep.runner import check_local_inputs
+    spec = SweepSpec.make(Params(L=60, until=1e-4), {"delta": [0.0]}, 4)
+    check_local_inputs(spec, batch=1, workers=1)            # one run at a time fits
+    check_local_inputs(spec, batch=4, workers=1)            # one batch of four: 90 MB
+    with pytest.raises(ParameterError, match="'--workers' = 4 .* 4 runs of L = 60 at once"):
+        check_local_inputs(spec, batch=1, workers=4)        # four lattices built at once: 187 MB
 
 
 def test_missing_dask_says_how_to_install(tmp_path, capsys, monkeypatch):

@@ -3,6 +3,7 @@ bad output settings fail before the simulation starts."""
 
 import math
 import os
+from pathlib import Path
 from types import SimpleNamespace
 
 import imageio.v2 as iio2
@@ -268,6 +269,10 @@ def test_bad_live_settings_fail_before_the_run(lattice, tmp_path):
         (dict(movie=blocker / "m.mp4"), OutputPathError, "movie file"),
         (dict(movie=tmp_path / "m.avi"), ParameterError, "mp4"),
         (dict(snapshot_at=[0.01], snapshot_dir=blocker / "d"), OutputPathError, "snapshot directory"),
+        # a folder that exists and passes os.access (for root) but refuses new files
+        (dict(snapshot_at=[0.01], snapshot_dir=Path("/proc")), OutputPathError, r"'/proc/strain_eps.*"
+         "cannot be written"),
+        (dict(movie=Path("/proc/m.mp4")), OutputPathError, "movie file '/proc/m.mp4' cannot be written"),
         (dict(snapshot_at=[0.06]), ParameterError, r"'snapshot_at' = 0.06 is beyond 'until' = 0.05"),
         (dict(snapshot_at=[-0.01]), ParameterError, "snapshot_at"),
         (dict(movie=tmp_path / "m.mp4", frame_every=0.0), ParameterError, "frame_every"),

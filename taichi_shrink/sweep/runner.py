@@ -640,6 +640,8 @@ def run_sweep(spec: SweepSpec, directory: str | Path, *, workers: int | None = N
                              f"strain interval > 0")
     if not (scheduler_timeout > 0):
         raise ParameterError(f"option '--scheduler-timeout' = {scheduler_timeout!r} is out of range; allowed: > 0 s")
+    if scheduler is None:
+        check_local_inputs(spec, batch, workers)
     t_start = time.perf_counter()
     manifest = check_directory(spec, directory)
     backend = connect_scheduler(scheduler, scheduler_timeout) if scheduler is not None else None
@@ -648,6 +650,29 @@ def run_sweep(spec: SweepSpec, directory: str | Path, *, workers: int | None = N
     finally:
         if backend is not None:
             backend.close()
+
+
+def check_local_inputs(spec: SweepSpec, batch: int, workers: int | None) -> None:
+    """What this machine's worker processes need, checked before anything is written: every
+    seeds file readable and fitting its L, and the batches of the worker processes running
+    at once within this machine's memory (not checked for a Dask cluster, whose workers have
+    their own files and memory)."""
+    from ..lattice import check_memory, load_seeds, memory_needed, physical_memory
+    runs = spec.runs()
+    for seeds, L in sorted({(str(r.params.seeds), r.params.L) for r in runs if r.params.seeds is not None}):
+        load_seeds(seeds, L)
+    n_slots = workers or default_workers()
+    eff_batch = max(1, min(batch, math.ceil(len(runs) / n_slots)))
+    total = physical_memory()
+    for L in sorted({r.params.L for r in runs}):
+        check_memory(L)                                   # one run alone
+        at_once = min(n_slots * eff_batch, sum(r.params.L == L for r in runs))
+        need = memory_needed(L, at_once) + (n_slots - 1) * memory_needed(L, 0)
+        if total is not None and need > total:
+            raise ParameterError(
+                f"options '--workers' = {n_slots} and '--batch' = {batch}: {at_once} runs of L = {L} at once "
+                f"({n_slots} worker processes, batches of up to {eff_batch}) need about {need / 2**30:,.0f} GiB, "
+                f"and the machine has {total / 2**30:.0f} GiB; give fewer workers or a smaller batch")
 
 
 def batch_dependent(params: Params) -> bool:

@@ -354,8 +354,9 @@ class LiveOutput:
             except OSError as exc:
                 raise OutputPathError(f"snapshot directory {str(d)!r} cannot be created: "
                                       f"{exc.strerror or exc}") from None
-            if not d.is_dir() or not os.access(d, os.W_OK):
-                raise OutputPathError(f"snapshot directory {str(d)!r} cannot be written")
+            if not d.is_dir():
+                raise OutputPathError(f"snapshot directory {str(d)!r} cannot be written: not a folder")
+            check_writable(d / names[0], "snapshot")   # creates a file there to see
         if self.movie_path is not None:
             fe = self.frame_every
             if fe is None:
