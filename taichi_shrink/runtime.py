@@ -54,6 +54,10 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
     want = {"arch": arch, "threads": threads or cores(), "precision": precision, "debug": debug}
     if _STATE == want and not force:
         return _STATE
+    if arch == "cpu" and threads > cores():
+        log.warning("parameter 'threads' = %d is more than the %d cores this process may run on: the "
+                    "threads of the step kernel spin while they wait for each other, so the run will be "
+                    "much slower (the results are the same); 0 uses every core", threads, cores())
     if _STATE is not None:
         ti.reset()
     ti.set_logging_level(ti.WARN)   # no "Starting on arch" banner

@@ -296,6 +296,22 @@ def test_no_taichi_init_at_import():
     assert out.strip().splitlines()[-1] == "None"
 
 
+def test_more_threads_than_cores_warns_and_gives_the_same_result(tmp_path, caplog):
+    from taichi_shrink.runtime import cores
+    p = Params(L=4, until=0.04, strain_rate=2.0, record_every=1e-3)
+    ts.init(arch="cpu", threads=1, precision="f64", force=True)
+    a = simulate(p, tmp_path / "a.h5")
+    with caplog.at_level("WARNING", logger="taichi_shrink.runtime"):
+        ts.init(arch="cpu", threads=cores() + 1, precision="f64", force=True)
+    assert f"'threads' = {cores() + 1} is more than the {cores()} cores" in caplog.text
+    b = simulate(p, tmp_path / "b.h5")
+    assert np.isfinite(a.broken_at).any() and np.array_equal(a.broken_at, b.broken_at, equal_nan=True)
+    with caplog.at_level("WARNING", logger="taichi_shrink.runtime"):
+        caplog.clear()
+        ts.init(arch="cpu", threads=cores(), precision="f64", force=True)
+    assert "more than" not in caplog.text
+
+
 class _Crash:
     """An observer that kills the run at a chosen strain (as an interrupt would)."""
 
