@@ -148,3 +148,23 @@ def test_bad_options(runs, tmp_path):
         cmd_analyze(parse([runs[0], "--grid", "1", "--out", str(tmp_path / "o.csv")]))
     with pytest.raises(SystemExit):
         parse([runs[0], "--grid", "3", "--strains", "0.1", "--out", "x.csv"])
+
+
+def test_the_command_line_imports_no_fits_and_every_analysis_name_resolves():
+    """The analysis package loads its modules on first use: building the command's parser
+    (every ``taichi-shrink`` command does) imports neither scipy.stats nor the fits, and
+    each name of ``taichi_shrink.analysis.__all__`` is found in its module."""
+    import subprocess
+    import sys
+    code = ("import sys, taichi_shrink.cli as c; c.build_parser(); "
+            "print(sorted(m for m in ('scipy.stats', 'taichi_shrink.analysis.fits') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"
+    import taichi_shrink.analysis as analysis
+    from taichi_shrink.analysis import fits
+    for name in analysis.__all__:
+        assert getattr(analysis, name) is not None, name
+    assert analysis.fit_gamma is fits.fit_gamma
+    assert set(dir(analysis)) >= set(analysis.__all__)
+    with pytest.raises(AttributeError):
+        analysis.no_such_name

@@ -20,19 +20,12 @@ Fits (:mod:`.fits`): :func:`fit_lognormal`, :func:`fit_cutoff_powerlaw` (bootstr
 errors), :func:`compare_cutoff_powerlaw_lognormal`, :func:`fit_gamma`.
 
 Command line (:mod:`.cli`): :func:`add_analyze_arguments`, :func:`cmd_analyze`.
+
+The names below are imported on first use, so that a command that needs none of them
+(``taichi-shrink run``) does not import scipy.stats and the fits (~0.7 s).
 """
 
 from __future__ import annotations
-
-from .distributions import MassDistribution, log_bins, pooled_fragment_masses
-from .ensemble import DEFAULT_IGNORE, Ensemble, EnsembleGroup, mean_sem
-from .fits import (CutoffPowerLawFit, GammaFit, LikelihoodComparison, LogNormalFit,
-                   compare_cutoff_powerlaw_lognormal, fit_cutoff_powerlaw, fit_gamma,
-                   fit_lognormal, sample_cutoff_powerlaw)
-from .fragments import Fragments, fragment_labels, moments_without_largest
-from .history import FragmentHistory, FragmentStats
-from .network import BeamNetwork, NotComputedError, RunLike, strain_grid
-from .observables import RunObservables
 
 __all__ = ["BeamNetwork", "RunLike", "NotComputedError", "strain_grid",
            "Fragments", "fragment_labels", "moments_without_largest",
@@ -42,3 +35,28 @@ __all__ = ["BeamNetwork", "RunLike", "NotComputedError", "strain_grid",
            "LogNormalFit", "CutoffPowerLawFit", "LikelihoodComparison", "GammaFit",
            "fit_lognormal", "fit_cutoff_powerlaw", "compare_cutoff_powerlaw_lognormal",
            "fit_gamma", "sample_cutoff_powerlaw"]
+
+_WHERE = {
+    **dict.fromkeys(["MassDistribution", "log_bins", "pooled_fragment_masses"], "distributions"),
+    **dict.fromkeys(["DEFAULT_IGNORE", "Ensemble", "EnsembleGroup", "mean_sem"], "ensemble"),
+    **dict.fromkeys(["CutoffPowerLawFit", "GammaFit", "LikelihoodComparison", "LogNormalFit",
+                     "compare_cutoff_powerlaw_lognormal", "fit_cutoff_powerlaw", "fit_gamma",
+                     "fit_lognormal", "sample_cutoff_powerlaw"], "fits"),
+    **dict.fromkeys(["Fragments", "fragment_labels", "moments_without_largest"], "fragments"),
+    **dict.fromkeys(["FragmentHistory", "FragmentStats"], "history"),
+    **dict.fromkeys(["BeamNetwork", "NotComputedError", "RunLike", "strain_grid"], "network"),
+    "RunObservables": "observables",
+}
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        import importlib
+        value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
