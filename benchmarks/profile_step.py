@@ -10,7 +10,9 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
 - *kernels*: ``predict``, ``beam_forces``, ``contact_forces``, ``gather_forces``,
   ``integrate``, ``break_beams`` launched ``--steps`` times each with serial loops (one
   thread), minus the launch cost of an empty serial kernel measured the same way; the
-  per-step cost of each is the time per launch.
+  per-step cost of each is the time per launch, the fastest of ``ROUNDS`` such
+  measurements (the first launches after the loading run can take several times as long
+  as the later ones: an empty launch once measured 97 µs, then 12–15).
 - *team kernel*: ``Engine.advance`` over ``--steps`` steps in one launch, with 1 and
   with 2 threads: the step as it runs (breaking checks merged into the beam pass; the
   wavefront kernel for layers that run it, ``Engine.wave_plan``).
@@ -29,6 +31,15 @@ import os
 import time
 
 import numpy as np
+
+
+#: measurements of each kernel's time per launch; the fastest is kept
+ROUNDS = 5
+
+
+def _fastest(fn, repeats: int) -> float:
+    """The fastest of ROUNDS measurements of ``fn``'s time per call [s]."""
+    return min(_time(fn, repeats) for _ in range(ROUNDS))
 
 
 def _time(fn, repeats: int) -> float:
@@ -121,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(1):
             pass
 
-    launch = _time(empty, args.steps)
+    launch = _fastest(empty, args.steps)
     n = sim.n_loaded
     kernels = [("predict", e.predict), ("beam_forces", lambda: e.beam_forces(eps)),
                ("contact_forces", e.contact_forces), ("gather_forces", e.gather_forces),
@@ -132,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     timing_order = ("beam_forces", "contact_forces", "gather_forces", "break_beams", "predict",
                     "integrate")
     fns = dict(kernels)
-    measured = {name: max(0.0, _time(fns[name], args.steps) - launch) for name in timing_order}
+    measured = {name: max(0.0, _fastest(fns[name], args.steps) - launch) for name in timing_order}
     per = {name: measured[name] for name, _ in kernels}
     total = sum(per.values())
     out("| part of the step (one thread) | µs per step | share |")
