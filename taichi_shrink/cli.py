@@ -82,10 +82,10 @@ def _live_output_class(args):
 
 
 def _run_one(params: Params, out: Path, args, *, progress: bool = True):
-    from .runfile import check_writable
+    from .runfile import check_run_path
     from .runtime import init
     from .simulation import Simulation
-    check_writable(out, "run file")
+    check_run_path(out)
     snaps = sorted(args.snapshot_at)
     for x in snaps:
         if not (0 <= x <= params.until):

@@ -45,9 +45,9 @@ import h5py
 import numpy as np
 
 from .atomic import atomic_write
-from .errors import InputFileError, OutputPathError
+from .errors import InputFileError, OutputPathError, ParameterError
 
-__all__ = ["RunData", "write_run", "read_run", "versions", "check_writable", "FORMAT", "FORMAT_VERSION"]
+__all__ = ["RunData", "write_run", "read_run", "versions", "check_writable", "check_run_path", "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "taichi-shrink run"
 FORMAT_VERSION = 1
@@ -107,9 +107,23 @@ def check_writable(path: str | Path, what: str = "output file") -> Path:
     return p
 
 
+#: the names a run file may end in (HDF5)
+RUN_SUFFIXES = (".h5", ".hdf5")
+
+
+def check_run_path(path: str | Path) -> Path:
+    """A run file's path: an HDF5 name (``.h5`` or ``.hdf5``) where a file can be created;
+    raises ParameterError / OutputPathError naming it."""
+    p = Path(path)
+    if p.suffix.lower() not in RUN_SUFFIXES:
+        raise ParameterError(f"parameter 'out' = {str(p)!r} has the suffix {p.suffix!r}; a run file is "
+                             f"HDF5: allowed {', '.join(RUN_SUFFIXES)}")
+    return check_writable(p, "run file")
+
+
 def write_run(path: str | Path, data: RunData) -> Path:
     """Write ``data`` atomically to ``path`` (temporary file + rename)."""
-    p = check_writable(path, "run file")
+    p = check_run_path(path)
     with atomic_write(p) as tmp:
         with h5py.File(tmp, "w", track_order=False) as f:
             f.attrs["format"] = FORMAT

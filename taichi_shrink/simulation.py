@@ -30,7 +30,7 @@ from .engine import Engine, SampleSpec, assemble
 from .errors import NumericalInstabilityError, ParameterError
 from .lattice import Lattice, build_lattice, check_memory, draw_thresholds
 from .params import Params
-from .runfile import RunData, check_writable, versions, write_run
+from .runfile import RunData, check_run_path, versions, write_run
 from .runtime import current, init
 
 __all__ = ["Simulation", "RunResult", "simulate", "simulate_batch", "Observer"]
@@ -472,7 +472,7 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
         raise ParameterError(f"{len(params)} samples but {len(outs)} output files")
     for o in outs:
         if o is not None:
-            check_writable(o, "run file")
+            check_run_path(o)
     params = list(params)
     if not params:
         raise ParameterError("a batch needs at least one sample")

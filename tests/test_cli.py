@@ -32,20 +32,22 @@ def test_run_end_to_end_with_config_and_override(ti_f64, tmp_path, capsys):
     (["--delta", "1.5"], ["'delta'", "1.5", "0 <= delta <= 1"]),
     (["--L", "-3"], ["'L'", "-3"]),
     (["--L", "100000"], ["'L'", "100000", "too large for this machine", "3 <= L <= "]),
+    (["--out", "RUN.csv"], ["'out'", "RUN.csv", ".h5, .hdf5"]),
     (["--E=-1e9"], ["'E'", "0 < E"]),
     (["--dt", "0"], ["'dt'"]),
     (["--seeds", "/no/such/seeds.npy"], ["seeds file", "/no/such/seeds.npy"]),
     (["--snapshot-at", "0.2", "--until", "0.05"], ["--snapshot-at", "0.2", "until"]),
 ])
 def test_bad_input_one_line_exit_2(ti_f64, tmp_path, capsys, argv, words):
-    rc = main(["run", "--L", "6", *argv, "--out", str(tmp_path / "r.h5"), "-q"] if "--L" not in argv
-              else ["run", *argv, "--out", str(tmp_path / "r.h5"), "-q"])
+    argv = [str(tmp_path / a) if a == "RUN.csv" else a for a in argv]
+    out = [] if "--out" in argv else ["--out", str(tmp_path / "r.h5")]
+    rc = main(["run", "--L", "6", *argv, *out, "-q"] if "--L" not in argv else ["run", *argv, *out, "-q"])
     err = capsys.readouterr().err.strip()
     assert rc == 2
     assert len(err.splitlines()) == 1, err
     for w in words:
         assert w in err, err
-    assert not (tmp_path / "r.h5").exists()
+    assert not (tmp_path / "r.h5").exists() and not (tmp_path / "RUN.csv").exists()
 
 
 def test_unknown_config_key_and_unwritable_output(ti_f64, tmp_path, capsys):
