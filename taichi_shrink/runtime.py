@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import numbers
 import os
 
 import taichi as ti
@@ -49,6 +50,9 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
         raise ParameterError(f"parameter 'arch' = {arch!r} is not allowed; choose one of cpu, cuda")
     if precision not in ("f64", "f32"):
         raise ParameterError(f"parameter 'precision' = {precision!r} is not allowed; choose one of f64, f32")
+    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral):
+        raise ParameterError(f"parameter 'threads' = {threads!r} must be an integer (0: every core)")
+    threads = int(threads)
     if threads < 0:
         raise ParameterError(f"parameter 'threads' = {threads!r} is out of range; allowed: 0 <= threads")
     want = {"arch": arch, "threads": threads or cores(), "precision": precision, "debug": debug}

@@ -310,6 +310,9 @@ def test_more_threads_than_cores_warns_and_gives_the_same_result(tmp_path, caplo
         caplog.clear()
         ts.init(arch="cpu", threads=cores(), precision="f64", force=True)
     assert "more than" not in caplog.text
+    for bad in ("2", 1.5, True, -1):
+        with pytest.raises(ts.errors.ParameterError, match="'threads'"):
+            ts.init(arch="cpu", threads=bad, precision="f64", force=True)
 
 
 class _Crash:
