@@ -308,3 +308,11 @@ def test_frames_follow_the_strain_without_duplicates(ti_cpu, lattice, tmp_path):
     live.close()
     assert seen == [0.0, 0.01 - 1e-13, 0.0399999999999, 0.05]
     assert live.n_frames == 4
+
+
+def test_a_movie_of_very_many_frames_is_warned_about(lattice, tmp_path, caplog):
+    with caplog.at_level("WARNING", logger="taichi_shrink.viz.movie"):
+        LiveOutput(lattice, 0.03, movie=tmp_path / "a.mp4", until=0.05).validate().close()
+        assert "frame_every" not in caplog.text
+        LiveOutput(lattice, 0.03, movie=tmp_path / "b.mp4", until=0.05, frame_every=1e-6).validate().close()
+    assert "'frame_every' = 1e-06 gives a movie of up to 50001 frames" in caplog.text

@@ -37,6 +37,9 @@ __all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUF
 
 log = logging.getLogger(__name__)
 
+#: a movie of more frames than this (until / frame_every) is warned about before the run
+MANY_FRAMES = 10_000
+
 #: file name endings accepted for movies (all MP4 containers)
 MOVIE_SUFFIXES = (".mp4", ".m4v")
 
@@ -366,6 +369,11 @@ class LiveOutput:
             if isinstance(fe, bool) or not isinstance(fe, (int, float)) or not math.isfinite(fe) or fe <= 0:
                 raise ParameterError(f"parameter 'frame_every' = {fe!r} is out of range; allowed: 0 < frame_every")
             self.frame_every = float(fe)
+            if until is not None and until / self.frame_every > MANY_FRAMES:
+                n = math.floor(until / self.frame_every) + 1
+                log.warning("parameter 'frame_every' = %g gives a movie of up to %d frames to strain %g (at "
+                            "most one per time step; ~20 ms each at L = 80 and 1024 x 1024 pixels); the "
+                            "default, until / 200, gives 201", self.frame_every, n, until)
             self._writer = MovieWriter(self.movie_path, self.fps)   # checks fps and the path
             import imageio_ffmpeg
             try:
