@@ -59,7 +59,7 @@ def params_from_args(args: argparse.Namespace) -> Params:
 def add_output_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("pictures and movies")
     g.add_argument("--movie", metavar="OUT.mp4", help="stream a movie of the run into this MP4 file")
-    g.add_argument("--fps", type=int, default=30, help="frames per second of the movie (default 30)")
+    g.add_argument("--fps", type=float, default=30, help="frames per second of the movie (default 30)")
     g.add_argument("--frame-every", type=float, default=None, metavar="STRAIN",
                    help="strain interval between movie frames (default until/200)")
     g.add_argument("--mode", default="strain", help="picture mode: strain, cracks, fragments, lattice")

@@ -77,6 +77,13 @@ def test_movie_refuses_bad_frames_and_paths(tmp_path):
         MovieWriter(tmp_path / "c.gif")
     with pytest.raises(ParameterError, match="'fps'"):
         MovieWriter(tmp_path / "d.mp4", fps=0)
+    with pytest.raises(ParameterError, match="'fps' = 1000 is out of range; allowed: 0 < fps <= 240"):
+        MovieWriter(tmp_path / "d.mp4", fps=1000)
+    slow = MovieWriter(tmp_path / "e.mp4", fps=12.5)           # a fractional rate is kept
+    for k in range(3):
+        slow.append(np.full((48, 64, 3), 40 * k, dtype=np.uint8))
+    slow.close()
+    assert iio.immeta(tmp_path / "e.mp4", plugin="FFMPEG")["fps"] == pytest.approx(12.5)
     blocker = tmp_path / "file.txt"
     blocker.write_text("x")
     with pytest.raises(OutputPathError, match="movie file"):

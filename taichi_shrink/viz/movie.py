@@ -39,6 +39,9 @@ log = logging.getLogger(__name__)
 
 #: a movie of more frames than this (until / frame_every) is warned about before the run
 MANY_FRAMES = 10_000
+#: the highest frame rate a movie may have [1/s] (this ffmpeg's MP4 writes a frame rate of 0
+#: for 1,000 and beyond; 240 is the highest in common use)
+MAX_FPS = 240
 
 #: file name endings accepted for movies (all MP4 containers)
 MOVIE_SUFFIXES = (".mp4", ".m4v")
@@ -77,7 +80,7 @@ class MovieWriter:
     Parameters
     ----------
     path : the movie file (``.mp4``); checked and its folder created at construction
-    fps : frames per second of the movie (> 0)
+    fps : frames per second of the movie (0 < fps <= MAX_FPS)
     crf : x264 constant rate factor (quality, 0-51, lower is better)
     preset : x264 speed preset (``ultrafast`` ... ``veryslow``)
     nice : how much lower than this process ffmpeg runs (0-19). The simulation's threads
@@ -100,8 +103,9 @@ class MovieWriter:
 
     def __init__(self, path: str | Path, fps: float = 30, *, crf: int = 20, preset: str = "ultrafast",
                  nice: int = 10, queue_frames: int = 2) -> None:
-        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
-            raise ParameterError(f"parameter 'fps' = {fps!r} is out of range; allowed: 0 < fps")
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) \
+                or not 0 < fps <= MAX_FPS:
+            raise ParameterError(f"parameter 'fps' = {fps!r} is out of range; allowed: 0 < fps <= {MAX_FPS}")
         if isinstance(queue_frames, bool) or not isinstance(queue_frames, int) or queue_frames < 1:
             raise ParameterError(f"parameter 'queue_frames' = {queue_frames!r} is out of range; "
                                  f"allowed: an integer >= 1")
