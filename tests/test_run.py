@@ -298,7 +298,7 @@ def test_no_taichi_init_at_import():
 
 def test_more_threads_than_cores_warns_and_gives_the_same_result(tmp_path, caplog):
     from taichi_shrink.runtime import cores
-    p = Params(L=4, until=0.04, strain_rate=2.0, record_every=1e-3)
+    p = Params(L=4, until=0.04, strain_rate=20.0, record_every=1e-3)
     ts.init(arch="cpu", threads=1, precision="f64", force=True)
     a = simulate(p, tmp_path / "a.h5")
     with caplog.at_level("WARNING", logger="taichi_shrink.runtime"):
