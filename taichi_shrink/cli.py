@@ -1,8 +1,9 @@
 """The ``taichi-shrink`` command line.
 
 Every model parameter is an option of the same name as its key in a TOML config file
-(``--strain-rate`` on the command line, ``strain_rate`` or ``strain-rate`` in the file);
-options given on the command line override the file. Errors a user can fix print one
+(``--strain-rate`` on the command line, ``strain_rate`` or ``strain-rate`` in the file), and
+so are the output options of ``run`` and ``demo`` (:data:`OUTPUT_DEFAULTS`, ``out``,
+``out_dir``); options given on the command line override the file. Errors a user can fix print one
 line naming the parameter or file and exit with status 2.
 """
 
@@ -19,7 +20,7 @@ from typing import Sequence
 
 from . import __version__
 from .errors import ParameterError, TaichiShrinkError
-from .params import PARAM_DOCS, Params, load_params
+from .params import PARAM_DOCS, Params, load_params, load_toml
 
 log = logging.getLogger("taichi_shrink")
 
@@ -51,19 +52,78 @@ def add_param_arguments(parser: argparse.ArgumentParser) -> None:
                            choices=m["choices"], metavar=f.name.upper() if not m["choices"] else None)
 
 
-def params_from_args(args: argparse.Namespace) -> Params:
-    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(Params)}
-    return load_params(getattr(args, "config", None), **given)
+#: the options of ``run`` and ``demo`` besides the model parameters, with their defaults; a
+#: config file may set them too, under the same names (``frame_every`` or ``frame-every``)
+OUTPUT_DEFAULTS = {"movie": None, "fps": 30.0, "frame_every": None, "mode": "strain", "snapshot_at": [],
+                   "snapshot_dir": None, "width": None}
+#: the type each output option's value must have in a config file
+_OUTPUT_TYPES = {"movie": str, "fps": float, "frame_every": float, "mode": str, "snapshot_at": list,
+                 "snapshot_dir": str, "width": int, "out": str, "out_dir": str}
+
+
+def _config_output(config: str, key: str, value):
+    """An output option's value from a config file, checked against its type."""
+    want = _OUTPUT_TYPES[key]
+    where = f"config file {config!r}: key {key!r} = {value!r}"
+    if want is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if want is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if want is str and isinstance(value, str):
+        return value
+    if want is list:
+        if isinstance(value, str):
+            try:
+                return _strain_list(value)
+            except argparse.ArgumentTypeError:
+                pass
+        elif isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                             for v in value):
+            return [float(v) for v in value]
+        raise ParameterError(f"{where} must be a list of strains, e.g. [0.02, 0.03]")
+    kind = {float: "a number", int: "an integer", str: "a string"}[want]
+    raise ParameterError(f"{where} must be {kind}")
+
+
+def params_from_args(args: argparse.Namespace, outputs: Sequence[str] = ()) -> Params:
+    """The model parameters: defaults, then the config file, then the command line. The
+    config file may also set the command's ``outputs`` (option names), which are put on
+    ``args`` where the command line left them unset; then the output options' defaults."""
+    fields = [f.name for f in dataclasses.fields(Params)]
+    values: dict = {}
+    config = getattr(args, "config", None)
+    if config is not None:
+        data = load_toml(config)
+        for key in outputs:
+            if key in data:
+                value = _config_output(config, key, data.pop(key))
+                if getattr(args, key, None) in (None, []):
+                    setattr(args, key, value)
+        for key, value in data.items():
+            if isinstance(value, dict):
+                raise ParameterError(f"config file {config!r}: key {key!r} is a table; parameters are plain keys")
+        unknown = sorted(set(data) - set(fields))
+        if unknown:
+            names = ", ".join(repr(k) for k in unknown)
+            raise ParameterError(f"unknown key{'s' if len(unknown) > 1 else ''} {names} in config file {config!r}; "
+                                 f"known parameters: {', '.join(fields)}"
+                                 + (f"; and for this command: {', '.join(outputs)}" if outputs else ""))
+        values.update(data)
+    values.update({k: getattr(args, k) for k in fields if getattr(args, k, None) is not None})
+    for key, default in OUTPUT_DEFAULTS.items():
+        if hasattr(args, key) and getattr(args, key) is None:
+            setattr(args, key, default)
+    return load_params(None, **values)
 
 
 def add_output_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("pictures and movies")
     g.add_argument("--movie", metavar="OUT.mp4", help="stream a movie of the run into this MP4 file")
-    g.add_argument("--fps", type=float, default=30, help="frames per second of the movie (default 30)")
+    g.add_argument("--fps", type=float, default=None, help="frames per second of the movie (default 30)")
     g.add_argument("--frame-every", type=float, default=None, metavar="STRAIN",
                    help="strain interval between movie frames (default until/200)")
-    g.add_argument("--mode", default="strain", help="picture mode: strain, cracks, fragments, lattice")
-    g.add_argument("--snapshot-at", type=_strain_list, default=[], metavar="E1,E2,...",
+    g.add_argument("--mode", default=None, help="picture mode: strain (default), cracks, fragments, lattice")
+    g.add_argument("--snapshot-at", type=_strain_list, default=None, metavar="E1,E2,...",
                    help="store the state at these strains in the run file and write PNG stills")
     g.add_argument("--snapshot-dir", default=None, metavar="DIR", help="folder of the PNG stills")
     g.add_argument("--width", type=int, default=None, help="picture width in pixels (default ~10 px per l)")
@@ -126,15 +186,18 @@ def _summary(result, sim, wall: float) -> str:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    params = params_from_args(args)
+    params = params_from_args(args, (*OUTPUT_DEFAULTS, "out"))
+    if args.out is None:
+        raise ParameterError("option '--out' is missing: give the run file to write, --out RUN.h5 "
+                             "(or out = \"RUN.h5\" in the config file)")
     result, sim, wall = _run_one(params, Path(args.out), args, progress=not args.quiet)
     print(_summary(result, sim, wall))
     return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    out_dir = Path(args.out_dir)
-    params = params_from_args(args)
+    params = params_from_args(args, (*OUTPUT_DEFAULTS, "out_dir"))
+    out_dir = Path(args.out_dir or DEMO_DIR)
     if not args.movie:
         args.movie = str(out_dir / "demo.mp4")
     if not args.snapshot_at:
@@ -175,14 +238,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="simulate one sample and write its run file")
     add_param_arguments(p)
     add_output_arguments(p)
-    p.add_argument("--out", required=True, metavar="RUN.h5", help="run file to write (HDF5)")
+    p.add_argument("--out", metavar="RUN.h5", help="run file to write (HDF5; required here or in the config file)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("demo", help="simulate a default layer; write a run file, a movie and stills into ./demo-output/")
     add_param_arguments(p)
     add_output_arguments(p)
-    p.add_argument("--out-dir", default=str(DEMO_DIR), help="output folder (default ./demo-output)")
+    p.add_argument("--out-dir", default=None, help="output folder (default ./demo-output)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)
 

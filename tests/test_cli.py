@@ -50,6 +50,38 @@ def test_bad_input_one_line_exit_2(ti_f64, tmp_path, capsys, argv, words):
     assert not (tmp_path / "r.h5").exists() and not (tmp_path / "RUN.csv").exists()
 
 
+def test_a_config_file_sets_the_output_options_too(ti_f64, tmp_path, capsys):
+    """The options of run besides the model parameters (movie, fps, mode, snapshot_at,
+    snapshot_dir, out, ...) may be keys of the config file; the command line overrides them."""
+    import imageio.v3 as iio
+    cfg = tmp_path / "job.toml"
+    cfg.write_text(f"L = 6\nuntil = 0.004\nmovie = '{tmp_path / 'a.mp4'}'\nfps = 15\nmode = 'cracks'\n"
+                   f"snapshot-at = [0.002, 0.004]\nsnapshot_dir = '{tmp_path / 'stills'}'\n"
+                   f"out = '{tmp_path / 'a.h5'}'\n")
+    assert main(["run", "--config", str(cfg), "-q"]) == 0
+    assert (tmp_path / "a.h5").is_file()
+    assert sorted(p.name for p in (tmp_path / "stills").iterdir()) == ["cracks_eps0.002000.png",
+                                                                      "cracks_eps0.004000.png"]
+    assert iio.immeta(tmp_path / "a.mp4", plugin="FFMPEG")["fps"] == pytest.approx(15)
+    assert main(["run", "--config", str(cfg), "--fps", "20", "--movie", str(tmp_path / "b.mp4"),
+                 "--out", str(tmp_path / "b.h5"), "-q"]) == 0
+    assert (tmp_path / "b.h5").is_file()
+    assert iio.immeta(tmp_path / "b.mp4", plugin="FFMPEG")["fps"] == pytest.approx(20)
+    capsys.readouterr()
+    for line, words in (("fps = 'fast'", ["'fps' = 'fast'", "a number"]),
+                        ("snapshot_at = ['x']", ["'snapshot_at'", "list of strains"]),
+                        ("width = 64.5", ["'width' = 64.5", "an integer"]),
+                        ("stiffness = 2", ["'stiffness'", "for this command: movie, fps"])):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(f"L = 6\n{line}\n")
+        assert main(["run", "--config", str(bad), "--out", str(tmp_path / "c.h5")]) == 2
+        err = capsys.readouterr().err
+        assert all(w in err for w in words) and len(err.strip().splitlines()) == 1, err
+    assert main(["run", "--L", "6"]) == 2
+    assert "option '--out' is missing" in capsys.readouterr().err
+    assert not (tmp_path / "c.h5").exists()
+
+
 def test_unknown_config_key_and_unwritable_output(ti_f64, tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text("L = 6\nstiffness = 2\n")
