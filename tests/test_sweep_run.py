@@ -292,6 +292,37 @@ def test_runs_beyond_the_memory_stop_before_the_sweep(tmp_path, capsys, monkeypa
         check_local_inputs(spec, batch=1, workers=4)        # four lattices built at once: 187 MB
 
 
+def test_a_config_file_holds_the_whole_sweep(tmp_path, capsys):
+    """The [sweep] table may hold every option of the sweep that is not a model parameter
+    (out, workers or scheduler, batch, checkpoint_every, ...); the command line overrides it,
+    a local pool there over a scheduler in the file."""
+    from taichi_shrink.sweep.cli import build_parser, spec_from_args
+    out = tmp_path / "sw"
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(f"L = 6\ndelta = [0.0, 0.5]\nuntil = 0.004\nstrain_rate = 5.0\n[sweep]\nsamples = 1\n"
+                   f"workers = 1\ncheckpoint-every = 0.002\nout = '{out}'\n")
+    assert cli("sweep", "--config", str(cfg), "-q") == 0
+    assert sorted(p.name for p in out.glob("*.h5")) == ["delta=0.000_s000.h5", "delta=0.500_s000.h5"]
+
+    def opts(*argv):
+        return spec_from_args(build_parser().parse_args(["sweep", "--config", str(cfg), *argv]))[1]
+    o = opts()
+    assert (o["out"], o["workers"], o["checkpoint_every"], o["scheduler"]) == (str(out), 1, 0.002, None)
+    o = opts("--workers", "2", "--checkpoint-every", "0.001", "--out", str(tmp_path / "other"))
+    assert (o["out"], o["workers"], o["checkpoint_every"]) == (str(tmp_path / "other"), 2, 0.001)
+    cfg.write_text(cfg.read_text().replace("workers = 1", "scheduler = 'tcp://127.0.0.1:1'\nscheduler_timeout = 3"))
+    o = opts()
+    assert (o["scheduler"], o["workers"], o["scheduler_timeout"]) == ("tcp://127.0.0.1:1", None, 3.0)
+    o = opts("--workers", "2")
+    assert (o["scheduler"], o["workers"]) == (None, 2)
+    cfg.write_text(cfg.read_text().replace("scheduler_timeout = 3", "scheduler_timeout = 'soon'"))
+    with pytest.raises(ParameterError, match="'--scheduler-timeout' = 'soon' must be a number"):
+        opts()
+    cfg.write_text(cfg.read_text().replace(f"out = '{out}'", ""))
+    assert cli("sweep", "--config", str(cfg), "-q") == 2
+    assert "option '--out' is missing" in capsys.readouterr().err
+
+
 def test_missing_dask_says_how_to_install(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)        # import distributed -> ImportError
     out = tmp_path / "never"

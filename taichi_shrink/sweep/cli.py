@@ -11,8 +11,9 @@ Every model parameter is an option that takes a LIST: ``0,0.3,0.65`` or
 ``start:stop:step`` (stop included). An option with several values is an axis of the
 sweep; with one value it is shared by every run (``delta`` is always an axis). A config
 file holds the same keys; arrays (``delta = [0.0, 0.5, 1.0]``) or range strings
-(``delta = "0:1:0.1"``) are axes, and a ``[sweep]`` table may hold ``samples``,
-``base_seed``, ``batch`` and ``workers``. Options on the command line override the file.
+(``delta = "0:1:0.1"``) are axes, and a ``[sweep]`` table may hold the sweep's own options
+(``samples``, ``base_seed``, ``batch``, ``workers``, ``scheduler``, ``scheduler_timeout``,
+``checkpoint_every``, ``out``). Options on the command line override the file.
 
 Errors are raised as :class:`~taichi_shrink.errors.TaichiShrinkError`; ``taichi-shrink``
 prints them on one line and exits with status 2. ``cmd_sweep`` returns 1 when some runs
@@ -42,21 +43,23 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     from .runner import DEFAULT_BATCH
     parser.add_argument("--config", metavar="FILE.toml",
                         help="TOML file of parameters (arrays or 'start:stop:step' strings are swept) "
-                             "and an optional [sweep] table (samples, base_seed, batch, workers)")
+                             "and an optional [sweep] table of the options below (samples, base_seed, "
+                             "batch, workers, scheduler, scheduler_timeout, checkpoint_every, out)")
     s = parser.add_argument_group("sweep")
     s.add_argument("--samples", type=int, default=None, metavar="K",
                    help="independent samples (runs) per parameter point, K >= 1")
     s.add_argument("--base-seed", type=int, default=None, metavar="S",
                    help="seed from which every run's seed is drawn (default 0)")
-    s.add_argument("--out", required=True, metavar="DIR",
-                   help="folder of the run files and the manifest sweep.json (made if missing)")
+    s.add_argument("--out", default=None, metavar="DIR",
+                   help="folder of the run files and the manifest sweep.json (made if missing; "
+                        "required here or in the config's [sweep] table)")
     w = s.add_mutually_exclusive_group()
     w.add_argument("--workers", type=int, default=None, metavar="W",
                    help="local worker processes (default: the usable CPU cores)")
     w.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="address of a running Dask scheduler, e.g. tcp://host:8786 "
                         "(needs pip install \"taichi-shrink[dask]\")")
-    s.add_argument("--scheduler-timeout", type=float, default=10.0, metavar="SECONDS",
+    s.add_argument("--scheduler-timeout", type=float, default=None, metavar="SECONDS",
                    help="seconds to wait for the scheduler (default 10)")
     s.add_argument("--batch", type=int, default=None, metavar="B",
                    help=f"runs simulated together as one system in a worker (default {DEFAULT_BATCH})")
@@ -122,11 +125,31 @@ def spec_from_args(args: argparse.Namespace) -> tuple[SweepSpec, dict[str, Any]]
     base_seed = args.base_seed if args.base_seed is not None else opts.get("base_seed", 0)
     spec = SweepSpec.make(base, axes, samples, base_seed)
     from .runner import DEFAULT_BATCH
-    run_opts = {"batch": args.batch if args.batch is not None else opts.get("batch", DEFAULT_BATCH),
-                "workers": args.workers if args.workers is not None else
-                (opts.get("workers") if args.scheduler is None else None),
-                "scheduler": args.scheduler, "scheduler_timeout": args.scheduler_timeout,
-                "checkpoint_every": args.checkpoint_every, "progress": not args.quiet}
+
+    def given(name: str, default: Any = None) -> Any:
+        """The command line's value, else the [sweep] table's, else ``default``."""
+        value = getattr(args, name)
+        return value if value is not None else opts.get(name, default)
+    # a local pool on the command line overrides a scheduler in the file, and the other way round
+    scheduler = args.scheduler if args.scheduler is not None else \
+        (opts.get("scheduler") if args.workers is None else None)
+    workers = args.workers if args.workers is not None else \
+        (opts.get("workers") if args.scheduler is None else None)
+    out = given("out")
+    if out is None:
+        raise ParameterError("option '--out' is missing: give the sweep's folder, --out DIR "
+                             "(or out = \"DIR\" in the [sweep] table of --config)")
+    if not isinstance(out, str):
+        raise ParameterError(f"option '--out' = {out!r} must be a folder name (a string)")
+    if scheduler is not None and not isinstance(scheduler, str):
+        raise ParameterError(f"option '--scheduler' = {scheduler!r} must be an address, e.g. tcp://host:8786")
+    for name in ("scheduler_timeout", "checkpoint_every"):
+        v = given(name)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ParameterError(f"option {option_name(name)!r} = {v!r} must be a number")
+    run_opts = {"batch": given("batch", DEFAULT_BATCH), "workers": workers, "scheduler": scheduler,
+                "scheduler_timeout": float(given("scheduler_timeout", 10.0)),
+                "checkpoint_every": given("checkpoint_every"), "progress": not args.quiet, "out": out}
     return spec, run_opts
 
 
@@ -135,7 +158,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     are held by another process."""
     from .runner import run_sweep
     spec, run_opts = spec_from_args(args)
-    summary = run_sweep(spec, args.out, **run_opts)
+    out = run_opts.pop("out")
+    summary = run_sweep(spec, out, **run_opts)
     return 0 if summary.ok else 1
 
 

@@ -421,12 +421,20 @@ class SweepSpec:
 
 
 # --------------------------------------------------------------- config file
+#: the keys of a sweep config's ``[sweep]`` table: the options of ``taichi-shrink sweep``
+#: that are not model parameters
+SWEEP_TABLE_KEYS = ("samples", "base_seed", "batch", "workers", "scheduler", "scheduler_timeout",
+                    "checkpoint_every", "out")
+
+
 def load_sweep_config(path: str | Path) -> tuple[dict[str, Any], dict[str, list], dict[str, Any]]:
     """Read a sweep config (TOML).
 
     Keys are parameter names (``-`` or ``_``); a scalar value is a base value, an array
     (or a LIST string like ``"0:1:0.1"`` for a numeric parameter) is an axis. An optional
-    table ``[sweep]`` holds ``samples``, ``base_seed``, ``batch`` and ``workers``.
+    table ``[sweep]`` holds the sweep's own options (:data:`SWEEP_TABLE_KEYS`: ``samples``,
+    ``base_seed``, ``batch``, ``workers``, ``scheduler``, ``scheduler_timeout``,
+    ``checkpoint_every``, ``out``).
     Returns (scalars, axes, sweep options).
     """
     p = Path(path)
@@ -435,7 +443,7 @@ def load_sweep_config(path: str | Path) -> tuple[dict[str, Any], dict[str, list]
     if not isinstance(sweep, dict):
         raise ParameterError(f"config file {str(p)!r}: 'sweep' must be a table ([sweep])")
     sweep = {k.replace("-", "_"): v for k, v in sweep.items()}
-    allowed = ("samples", "base_seed", "batch", "workers")
+    allowed = SWEEP_TABLE_KEYS
     bad = sorted(set(sweep) - set(allowed))
     if bad:
         raise ParameterError(f"config file {str(p)!r}: unknown key{'s' if len(bad) > 1 else ''} "
