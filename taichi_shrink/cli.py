@@ -272,7 +272,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"taichi-shrink: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("taichi-shrink: interrupted; nothing was written for the unfinished run", file=sys.stderr)
+        print("taichi-shrink: interrupted; no run file was written for the unfinished run (a movie keeps "
+              "the frames drawn so far)", file=sys.stderr)
         return 130
 
 

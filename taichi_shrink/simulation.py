@@ -170,7 +170,18 @@ class Simulation:
                 f"seed={p.seed}, delta={p.delta:g}: {what}. Likely cause: the time step dt = {p.dt:g} s is "
                 f"too large (omega_max*dt <= {self.model.omega_max() * p.dt:.2f}; the Gear integrator needs "
                 f"<~ 0.3) or the damping is off (zeta = {p.zeta:g}, gamma*dt = {gamma * p.dt:.2g}). "
-                f"Reduce dt or check zeta; nothing was written.")
+                f"Reduce dt or check zeta; no run file was written.")
+
+    def _close_observers(self, failed: bool = False) -> None:
+        """Close every observer of the run; after a failed run, an observer that cannot
+        close is logged and the others are still closed (the run's own error goes on)."""
+        for obs in self._observers:
+            try:
+                obs.close()
+            except Exception as exc:  # noqa: BLE001 -- the run's own error matters more
+                if not failed:
+                    raise
+                log.warning("closing %s after the run stopped: %s", type(obs).__name__, exc)
 
     # ----------------------------------------------------------------- run
     def run(self, until: float | None = None, *, observers: Iterable[Observer] = (),
@@ -225,18 +236,23 @@ class Simulation:
                         broken=self.engine.broken_counts().sum() / nb_total,
                         speed=(self.n - steps_at_start) * self.model.n_beams / max(el, 1e-9))
 
-        with prog:
-            if not rs.hist:
-                self._record()
-                self._after_chunk()
-            if p0.protocol == "rate":
-                self._run_rate(until, show)
-            else:
-                self._run_relax(until, show)
-            if rs.hist[-1][0] != self.n:
-                self._record()
-        for obs in self._observers:
-            obs.close()
+        try:
+            with prog:
+                if not rs.hist:
+                    self._record()
+                    self._after_chunk()
+                if p0.protocol == "rate":
+                    self._run_rate(until, show)
+                else:
+                    self._run_relax(until, show)
+                if rs.hist[-1][0] != self.n:
+                    self._record()
+        except BaseException:
+            # an interrupt or an instability: the observers still finish what they hold (a
+            # movie of the frames so far is a whole, playable file; no temporary is left)
+            self._close_observers(failed=True)
+            raise
+        self._close_observers()
         wall = time.perf_counter() - t_start
         results = self._results(rs.hist, rs.snap_rows, wall)
         if self._ckpt is not None and self._ckpt.exists():

@@ -323,3 +323,35 @@ def test_a_movie_of_very_many_frames_is_warned_about(lattice, tmp_path, caplog):
         assert "frame_every" not in caplog.text
         LiveOutput(lattice, 0.03, movie=tmp_path / "b.mp4", until=0.05, frame_every=1e-6).validate().close()
     assert "'frame_every' = 1e-06 gives a movie of up to 50001 frames" in caplog.text
+
+
+class _Interrupt:
+    """An observer that stops the run at a chosen strain, as Ctrl-C would."""
+
+    def __init__(self, at):
+        self.at = at
+
+    def next_strain(self):
+        return self.at
+
+    def update(self, state):
+        raise KeyboardInterrupt
+
+    def close(self):
+        pass
+
+
+def test_an_interrupted_run_leaves_a_playable_movie_and_no_temporary(ti_cpu, tmp_path):
+    """A run stopped half-way (an interrupt, an instability) still closes its live output:
+    the movie holds the frames drawn so far as a whole MP4 under its name, and no
+    temporary file of ffmpeg's is left in the folder."""
+    from taichi_shrink.simulation import Simulation
+    sim = Simulation(Params(L=6, until=0.004, strain_rate=5.0))
+    live = LiveOutput(sim.lattices[0], sim.specs[0].eps_th, movie=tmp_path / "m.mp4", frame_every=0.0004,
+                      until=0.004)
+    live.prepare()
+    with pytest.raises(KeyboardInterrupt):
+        sim.run(observers=[live, _Interrupt(0.0021)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.mp4"]
+    _, frames = decode(tmp_path / "m.mp4")
+    assert len(frames) == live.n_frames == 6           # strains 0, 0.0004, ..., 0.002
