@@ -92,6 +92,23 @@ def test_render_strain_needs_a_stored_snapshot(ti_cpu, run_file, tmp_path):
         cmd_render(parse(path, "--at", 0.025, "--mode", "strain", "--out", out))
 
 
+def test_render_strain_takes_the_first_state_at_or_after_the_strain(ti_cpu, run_file, tmp_path):
+    """A snapshot asked for at strain x is the run's first state at or after x, at most one
+    step later: with relax steps of 0.001, the snapshot at 0.02 is the state at any x in
+    [0.019, 0.02] (and is drawn with its own strain in the label, the image the same as at
+    0.02), but not at 0.0205, which the run reached only after it."""
+    import dataclasses
+    path, data = run_file
+    relax = tmp_path / "relax.h5"
+    write_run(relax, dataclasses.replace(data, params={**data.params, "protocol": "relax", "relax_step": 0.001}))
+    cmd_render(parse(relax, "--at", 0.02, "--mode", "strain", "--out", tmp_path / "a.png"))
+    cmd_render(parse(relax, "--at", 0.0195, "--mode", "strain", "--out", tmp_path / "b.png"))
+    assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+    with pytest.raises(ParameterError, match=r"'at' = 0.0205.*only at strains 0.02"):
+        cmd_render(parse(relax, "--at", 0.0205, "--mode", "strain", "--out", tmp_path / "c.png"))
+    assert not (tmp_path / "c.png").exists()
+
+
 def test_render_is_reproducible(ti_cpu, run_file, tmp_path):
     path, _ = run_file
     for name in ("a.png", "b.png"):

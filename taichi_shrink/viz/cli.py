@@ -111,11 +111,15 @@ def _snapshot_index(run: RunData, at: float) -> int:
     if strains.size == 0:
         raise ParameterError(f"parameter 'at' = {at:g}: mode 'strain' needs the state at that strain, "
                              f"and run file {name!r} stores no snapshots; rerun with --snapshot-at {at:g}")
-    k = int(np.argmin(np.abs(strains - at)))
-    if abs(strains[k] - at) > max(SNAPSHOT_TOLERANCE, 1.001 * _step_increment(run.params)):
+    # a snapshot asked for at strain x is the run's first state at or after x, at most one
+    # time step (or relax step) later: only such a snapshot is the state at `at`
+    d = strains - at
+    ok = (d >= -SNAPSHOT_TOLERANCE) & (d <= max(SNAPSHOT_TOLERANCE, 1.001 * _step_increment(run.params)))
+    if not ok.any():
         listed = ", ".join(f"{s:.10g}" for s in strains)
         raise ParameterError(f"parameter 'at' = {at:g}: run file {name!r} stores the state that mode "
                              f"'strain' needs only at strains {listed}; choose one of them")
+    k = int(np.flatnonzero(ok)[np.argmin(d[ok])])
     for key in ("displacement", "rotation", "beam_strain"):
         if key not in run.snapshots:
             raise InputFileError(f"run file {name!r} has no dataset snapshots/{key}")
@@ -153,6 +157,8 @@ def cmd_render(args: argparse.Namespace) -> int:
             raise InputFileError(f"run file {run.path!r} has no dataset beams/eps_th (needed by mode 'strain')")
         k = _snapshot_index(run, at)
         snap = run.snapshots
+        at = float(np.asarray(snap["strain"]).reshape(-1)[k])   # the stored state's own strain
+        broken = np.nan_to_num(broken_at, nan=np.inf) <= at
         kw = dict(displacement=snap["displacement"][k], rotation=snap["rotation"][k],
                   beam_strain=snap["beam_strain"][k])
         broken = broken | np.isnan(kw["beam_strain"])
