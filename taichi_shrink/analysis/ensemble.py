@@ -233,8 +233,8 @@ class Ensemble:
         groups.sort(key=lambda g: tuple(json.dumps(g.params[k], sort_keys=True) if k != "delta"
                                         else f"{float(g.params[k] or 0):020.12f}" for k in group_keys))
         self._groups, self._group_keys = groups, group_keys
-        log.info("ensemble: %d runs in %d groups (grouped by %s)", len(hist), len(groups),
-                 ", ".join(group_keys))
+        log.info("ensemble: %d run%s in %d group%s (grouped by %s)", len(hist), "" if len(hist) == 1 else "s",
+                 len(groups), "" if len(groups) == 1 else "s", ", ".join(group_keys))
         return self
 
     def _group(self, group_keys: list[str], hs: list[FragmentHistory]) -> EnsembleGroup:

@@ -505,8 +505,9 @@ class Report:
         written += [out / "table.csv", out / "table.json"]
         for n in self.notes:
             log.warning("%s", n)
-        log.info("report: %d run files in %d groups -> %s (%d figures, table.csv, table.json)",
-                 len(self.files), len(self.results), out, len(figs))
+        log.info("report: %d run file%s in %d group%s -> %s (%d figures, table.csv, table.json)",
+                 len(self.files), "" if len(self.files) == 1 else "s", len(self.results),
+                 "" if len(self.results) == 1 else "s", out, len(figs))
         return written
 
 
