@@ -20,7 +20,7 @@ from typing import Sequence
 
 from . import __version__
 from .errors import ParameterError, TaichiShrinkError
-from .params import PARAM_DOCS, Params, load_params, load_toml
+from .params import PARAM_DOCS, Params, load_params, read_toml
 
 log = logging.getLogger("taichi_shrink")
 
@@ -93,22 +93,12 @@ def params_from_args(args: argparse.Namespace, outputs: Sequence[str] = ()) -> P
     values: dict = {}
     config = getattr(args, "config", None)
     if config is not None:
-        data = load_toml(config)
+        values = read_toml(config, extra=outputs)
         for key in outputs:
-            if key in data:
-                value = _config_output(config, key, data.pop(key))
+            if key in values:
+                value = _config_output(config, key, values.pop(key))
                 if getattr(args, key, None) in (None, []):
                     setattr(args, key, value)
-        for key, value in data.items():
-            if isinstance(value, dict):
-                raise ParameterError(f"config file {config!r}: key {key!r} is a table; parameters are plain keys")
-        unknown = sorted(set(data) - set(fields))
-        if unknown:
-            names = ", ".join(repr(k) for k in unknown)
-            raise ParameterError(f"unknown key{'s' if len(unknown) > 1 else ''} {names} in config file {config!r}; "
-                                 f"known parameters: {', '.join(fields)}"
-                                 + (f"; and for this command: {', '.join(outputs)}" if outputs else ""))
-        values.update(data)
     values.update({k: getattr(args, k) for k in fields if getattr(args, k, None) is not None})
     for key, default in OUTPUT_DEFAULTS.items():
         if hasattr(args, key) and getattr(args, key) is None:

@@ -18,7 +18,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from .errors import ParameterError
 
@@ -151,13 +151,14 @@ PARAM_DOCS: dict[str, dict[str, Any]] = {f.name: dict(f.metadata) for f in field
 _FIELDS = {f.name: f for f in fields(Params)}
 
 
-def _refuse_unknown(keys, what: str, source: str = "") -> None:
-    unknown = sorted(set(keys) - set(_FIELDS))
+def _refuse_unknown(keys, what: str, source: str = "", also: Sequence[str] = ()) -> None:
+    unknown = sorted(set(keys) - set(_FIELDS) - set(also))
     if unknown:
         where = f" in {source}" if source else ""
         raise ParameterError(
             f"unknown {what}{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}{where}; "
-            f"known parameters: {', '.join(_FIELDS)}")
+            f"known parameters: {', '.join(_FIELDS)}"
+            + (f"; and for this command: {', '.join(also)}" if also else ""))
 
 
 def _range_text(name: str, m: dict) -> str:
@@ -222,14 +223,15 @@ def load_toml(path: str | Path) -> dict[str, Any]:
     return {k.replace("-", "_"): v for k, v in data.items()}
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML config file into a dict of parameter values (keys checked)."""
+def read_toml(path: str | Path, extra: Sequence[str] = ()) -> dict[str, Any]:
+    """Read a TOML config file into a dict of parameter values (keys checked); the keys
+    named in ``extra`` (a command's other options) are allowed too and returned with them."""
     p = Path(path)
     data = load_toml(p)
     for k, v in data.items():
-        if isinstance(v, dict):
+        if isinstance(v, dict) and k not in extra:
             raise ParameterError(f"config file {str(p)!r}: key {k!r} is a table; parameters are plain keys")
-    _refuse_unknown(data, "key", f"config file {str(p)!r}")
+    _refuse_unknown(data, "key", f"config file {str(p)!r}", also=extra)
     return data
 
 

@@ -11,6 +11,7 @@ import pytest
 import taichi_shrink as ts
 from taichi_shrink import NumericalInstabilityError, Params
 from taichi_shrink.simulation import simulate, simulate_batch
+from observers import Interrupt
 from workers import THREADS
 
 SMALL = dict(L=8, until=0.032, record_every=1e-3, strain_rate=1.0)
@@ -315,29 +316,13 @@ def test_more_threads_than_cores_warns_and_gives_the_same_result(tmp_path, caplo
             ts.init(arch="cpu", threads=bad, precision="f64", force=True)
 
 
-class _Crash:
-    """An observer that kills the run at a chosen strain (as an interrupt would)."""
-
-    def __init__(self, at):
-        self.at = at
-
-    def next_strain(self):
-        return self.at
-
-    def update(self, state):
-        raise KeyboardInterrupt
-
-    def close(self):
-        pass
-
-
 @pytest.mark.parametrize("protocol", ["rate", "relax"])
 def test_checkpoint_resume_is_bit_identical(ti_f64, tmp_path, protocol):
     p = Params(L=8, until=0.03, delta=0.5, seed=9, protocol=protocol, relax_step=5e-4, strain_rate=1.0)
     ref = simulate(p)
     ck = tmp_path / "run.ckpt"
     with pytest.raises(KeyboardInterrupt):
-        simulate(p, checkpoint=ck, checkpoint_every=0.004, observers=[_Crash(0.021)])
+        simulate(p, checkpoint=ck, checkpoint_every=0.004, observers=[Interrupt(0.021)])
     assert ck.exists()
     res = simulate(p, tmp_path / "r.h5", checkpoint=ck, checkpoint_every=0.004, resume=True)
     np.testing.assert_array_equal(res.broken_at, ref.broken_at)
@@ -346,7 +331,7 @@ def test_checkpoint_resume_is_bit_identical(ti_f64, tmp_path, protocol):
     assert not ck.exists()
     # a checkpoint of other parameters is refused
     with pytest.raises(KeyboardInterrupt):
-        simulate(p, checkpoint=ck, checkpoint_every=0.004, observers=[_Crash(0.021)])
+        simulate(p, checkpoint=ck, checkpoint_every=0.004, observers=[Interrupt(0.021)])
     with pytest.raises(ts.InputFileError, match="other parameters"):
         simulate(p.replace(seed=10), checkpoint=ck, resume=True)
 

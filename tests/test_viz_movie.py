@@ -17,6 +17,7 @@ from taichi_shrink.lattice import build_lattice
 from taichi_shrink.params import Params
 from taichi_shrink.viz.movie import LiveOutput, MovieWriter, snapshot_name, write_png
 from taichi_shrink.viz.yuv import rgb_to_yuv420p, rgb_to_yuv420p_numpy, yuv420p_size
+from observers import Interrupt
 from workers import THREADS
 
 
@@ -325,22 +326,6 @@ def test_a_movie_of_very_many_frames_is_warned_about(lattice, tmp_path, caplog):
     assert "'frame_every' = 1e-06 gives a movie of up to 50001 frames" in caplog.text
 
 
-class _Interrupt:
-    """An observer that stops the run at a chosen strain, as Ctrl-C would."""
-
-    def __init__(self, at):
-        self.at = at
-
-    def next_strain(self):
-        return self.at
-
-    def update(self, state):
-        raise KeyboardInterrupt
-
-    def close(self):
-        pass
-
-
 def test_an_interrupted_run_leaves_a_playable_movie_and_no_temporary(ti_cpu, tmp_path):
     """A run stopped half-way (an interrupt, an instability) still closes its live output:
     the movie holds the frames drawn so far as a whole MP4 under its name, and no
@@ -351,7 +336,7 @@ def test_an_interrupted_run_leaves_a_playable_movie_and_no_temporary(ti_cpu, tmp
                       until=0.004)
     live.prepare()
     with pytest.raises(KeyboardInterrupt):
-        sim.run(observers=[live, _Interrupt(0.0021)])
+        sim.run(observers=[live, Interrupt(0.0021)])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.mp4"]
     _, frames = decode(tmp_path / "m.mp4")
     assert len(frames) == live.n_frames == 6           # strains 0, 0.0004, ..., 0.002

@@ -652,6 +652,12 @@ def run_sweep(spec: SweepSpec, directory: str | Path, *, workers: int | None = N
             backend.close()
 
 
+def effective_batch(batch: int, n_runs: int, n_slots: int) -> int:
+    """Runs per batch: at most ``batch``, and few enough that every one of the ``n_slots``
+    workers gets a batch."""
+    return max(1, min(batch, math.ceil(n_runs / n_slots)))
+
+
 def check_local_inputs(spec: SweepSpec, batch: int, workers: int | None) -> None:
     """What this machine's worker processes need, checked before anything is written: every
     seeds file readable and fitting its L, and the batches of the worker processes running
@@ -662,7 +668,7 @@ def check_local_inputs(spec: SweepSpec, batch: int, workers: int | None) -> None
     for seeds, L in sorted({(str(r.params.seeds), r.params.L) for r in runs if r.params.seeds is not None}):
         load_seeds(seeds, L)
     n_slots = workers or default_workers()
-    eff_batch = max(1, min(batch, math.ceil(len(runs) / n_slots)))
+    eff_batch = effective_batch(batch, len(runs), n_slots)
     total = physical_memory()
     for L in sorted({r.params.L for r in runs}):
         check_memory(L)                                   # one run alone
@@ -706,7 +712,7 @@ def _chunks_for(runs: list[RunSpec], manifest: dict[str, Any] | None, eff_batch:
 def _run(spec, directory, manifest, backend, workers, batch, checkpoint_every, progress, t_start) -> SweepSummary:
     runs = spec.runs()
     n_slots = backend.slots if backend is not None else (workers or default_workers())
-    eff_batch = max(1, min(batch, math.ceil(len(runs) / n_slots)))
+    eff_batch = effective_batch(batch, len(runs), n_slots)
     chunks = _chunks_for(runs, manifest, eff_batch)
     dependent = any(batch_dependent(c[0].params) and len(c) > 1 for c in chunks)
     if manifest is None or manifest.get("batches") != [[r.name for r in c] for c in chunks]:
