@@ -247,15 +247,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def configure_logging(verbose: int) -> None:
+    """Log lines (INFO, DEBUG from ``-vv``) to stderr, so that stdout holds only what a
+    command prints as its result (``run``'s summary, ``analyze``'s table line)."""
+    level = logging.DEBUG if verbose > 1 else logging.INFO
+    try:
+        from rich.console import Console
+        from rich.logging import RichHandler
+        handler = RichHandler(console=Console(stderr=True), show_path=False)
+        logging.basicConfig(level=level, format="%(message)s", handlers=[handler])
+    except ImportError:  # pragma: no cover
+        logging.basicConfig(level=level)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2) if args.verbose else logging.INFO
-    try:
-        from rich.logging import RichHandler
-        logging.basicConfig(level=level, format="%(message)s", handlers=[RichHandler(show_path=False)])
-    except ImportError:  # pragma: no cover
-        logging.basicConfig(level=level)
+    configure_logging(args.verbose)
     try:
         return int(args.func(args) or 0)
     except TaichiShrinkError as exc:

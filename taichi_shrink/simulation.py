@@ -220,11 +220,12 @@ class Simulation:
         t_start = time.perf_counter()
         steps_at_start = self.n
 
+        from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
         prog = Progress(TextColumn("[bold]strain[/] {task.fields[strain]:.5f}"), BarColumn(),
                         TextColumn("broken {task.fields[broken]:.4f}"),
                         TextColumn("{task.fields[speed]:.3g} beam-steps/s"), TimeRemainingColumn(),
-                        disable=not progress, transient=False)
+                        disable=not progress, transient=False, console=Console(stderr=True))
         task = prog.add_task("run", total=until, strain=self.strain, broken=0.0, speed=0.0)
         nb_total = max(self.model.n_beams, 1)
 

@@ -190,6 +190,16 @@ def test_no_taichi_banner_on_stdout(tmp_path):
     assert r.stdout.splitlines()[0].startswith("run file")
 
 
+def test_log_lines_and_progress_go_to_stderr(tmp_path):
+    """stdout holds only the summary, whatever is logged or drawn as progress beside it
+    (a warning, here the movie's line, must not land in a piped summary)."""
+    exe = shutil.which("taichi-shrink")
+    r = subprocess.run([exe, "run", "--L", "6", "--until", "0.002", "--movie", str(tmp_path / "m.mp4"),
+                        "--out", str(tmp_path / "r.h5")], capture_output=True, text=True, check=True)
+    assert r.stdout.splitlines()[0].startswith("run file") and "wrote movie" not in r.stdout
+    assert "wrote movie" in r.stderr and "strain" in r.stderr
+
+
 @pytest.mark.skipif(shutil.which("taskset") is None or len(os.sched_getaffinity(0)) < 2,
                     reason="needs taskset and two cores")
 def test_default_threads_are_the_cores_the_process_may_run_on(tmp_path):

@@ -205,13 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m taichi_shrink.sweep.cli``."""
+    from ..cli import configure_logging
     args = build_parser().parse_args(argv)
-    level = logging.DEBUG if args.verbose > 1 else logging.INFO
-    try:
-        from rich.logging import RichHandler
-        logging.basicConfig(level=level, format="%(message)s", handlers=[RichHandler(show_path=False)])
-    except ImportError:  # pragma: no cover
-        logging.basicConfig(level=level)
+    configure_logging(args.verbose)
     try:
         return int(args.func(args) or 0)
     except TaichiShrinkError as exc:
