@@ -3,7 +3,7 @@ their launches alternate (the order flipped every round), so a slow spell of the
 machine hits both alike; prints the median throughput of each and the median and
 quartiles of the per-round ratio.
 
-    python benchmarks/compare_schedules.py [--L 80,160,320] [--threads 2] [--rounds 16] [--beam-steps 4e6]
+    python benchmarks/compare_schedules.py [--L 80,160,320] [--batch 1] [--threads 2] [--rounds 16] [--beam-steps 4e6]
 
 The layer is loaded like ``taichi-shrink bench`` does (a sudden strain of 0.8 eps_th and
 500 steps, so that beams break and cracks are open); each launch runs about
@@ -105,6 +105,7 @@ def ratio_cells(t: dict[str, list[float]], a: str, b: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     alternation_args(ap, "80,160,320", 16)
+    ap.add_argument("--batch", type=int, default=1, help="samples of size L in one layer (seeds 0, 1, ...)")
     args = ap.parse_args(argv)
 
     import taichi_shrink
@@ -115,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
           "wavefront / team, median (quartiles) | wavefront faster |")
     print("|---:|:---:|---:|---:|---:|---:|")
     for L in (int(x) for x in args.L.split(",")):
-        sim, eps = bench_layer(L, 1, args.threads)
+        sim, eps = bench_layer(L, args.batch, args.threads)
         default = sim.engine.wave
         lag = int(sim.engine.wave_lag[None])      # the engine's (a large layer stored by levels)
         engines = {"wave": twin_engine(sim, args.threads), "team": sim.engine}

@@ -41,7 +41,7 @@ from .order import level_order, reach, storage_model
 from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
-__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth"]
+__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth", "wave_min_polygons"]
 
 log = logging.getLogger(__name__)
 
@@ -60,9 +60,12 @@ WAVE_BLOCK = 128
 WAVE_STEPS_PER_THREAD = 4
 #: a number: that many steps swept together whatever the team (probes); None: the above
 WAVE_DEPTH: int | None = None
-#: the wavefront kernel runs for layers of at least this many polygons (L >= 256; at
-#: L = 80 slower than the team kernel, at L = 160 no faster: OPTIMISATION.md 43, 47)
-WAVE_MIN_POLYGONS = 1 << 16
+#: the wavefront kernel runs for layers of at least this many polygons, by the team's
+#: threads (:func:`wave_min_polygons`): on one thread from L = 128 (x1.11 over the team
+#: kernel at L = 104 and 128, x1.27 at 160, x0.92 at 80: OPTIMISATION.md 69), on two or
+#: more from L = 256 (at L = 80 slower than the team kernel, at L = 160 no faster: 43,
+#: 47, 58)
+WAVE_MIN_POLYGONS: dict[int, int] = {1: 1 << 14, 2: 1 << 16}
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
 #: the team's launches of at least TEAM_WATCH_LAUNCH s are watched over windows of
@@ -80,6 +83,13 @@ def wave_depth(team: int) -> int:
     """Steps the wavefront kernel of a team of ``team`` threads sweeps through the layer
     together: WAVE_STEPS_PER_THREAD per thread (or WAVE_DEPTH where it is set)."""
     return int(WAVE_DEPTH) if WAVE_DEPTH is not None else WAVE_STEPS_PER_THREAD * max(1, int(team))
+
+
+def wave_min_polygons(team: int) -> int:
+    """The fewest polygons for which the wavefront kernel runs with a team of ``team``
+    threads: the WAVE_MIN_POLYGONS entry of the largest team size up to ``team``."""
+    sizes = [k for k in WAVE_MIN_POLYGONS if k <= max(1, int(team))] or [min(WAVE_MIN_POLYGONS)]
+    return int(WAVE_MIN_POLYGONS[max(sizes)])
 
 
 def capacity(n: int) -> int:
@@ -284,11 +294,11 @@ class Engine:
         # wavefront kernel runs, by levels (engine/order.py), which shortens its lag; the
         # fields' element k is the model's polygon _order[k], beam _beams[k]
         self._store, self._order, self._beams = model, None, None
-        lag, self.wave = self.wave_plan(model, self.wave_depth)
+        lag, self.wave = self.wave_plan(model, self.wave_depth, self.team)
         order = level_order(model) if self.wave and self.serial and self.storage == "levels" else None
         if order is not None:
             stored, beams = storage_model(model, order)
-            lag_s, wave_s = self.wave_plan(stored, self.wave_depth)
+            lag_s, wave_s = self.wave_plan(stored, self.wave_depth, self.team)
             if wave_s and lag_s < lag:
                 self._store, self._order, self._beams = stored, order, beams
                 self._inv_p, self._inv_b = np.argsort(order), np.argsort(beams)
@@ -320,10 +330,10 @@ class Engine:
         return np.searchsorted(owner, np.arange(model.n_polygons + 1), side="left").astype(np.int32)
 
     @staticmethod
-    def wave_plan(model: Model, depth: int | None = None) -> tuple[int, bool]:
-        """The wavefront kernel's lag g [blocks] and whether it runs for this layer,
-        sweeping ``depth`` steps together (default: :func:`wave_depth` of the team a
-        default engine has).
+    def wave_plan(model: Model, depth: int | None = None, team: int | None = None) -> tuple[int, bool]:
+        """The wavefront kernel's lag g [blocks] and whether it runs for this layer with a
+        team of ``team`` threads sweeping ``depth`` steps together (defaults: the team a
+        default engine has, and its :func:`wave_depth`).
 
         Beams reach at most H = max |j - i| polygons ahead of their owner (in the model's
         order up to two rows of the seed grid, as a cell can touch one two rows away; one
@@ -331,15 +341,17 @@ class Engine:
         stores a layer in for this kernel), so a block of WAVE_BLOCK polygons at step n
         touches the polygons up to H past its end: step n may work on block c once step
         n - 1 is g = 1 + ceil(H / WAVE_BLOCK) blocks ahead, and the two blocks then touch
-        disjoint polygons. It runs for layers of WAVE_MIN_POLYGONS or more with at least
-        depth * g blocks (the sweep of the step ``depth`` later starts behind that of the
-        last step)."""
+        disjoint polygons. It runs for layers of :func:`wave_min_polygons` or more with at
+        least depth * g blocks (the sweep of the step ``depth`` later starts behind that
+        of the last step)."""
+        if team is None:
+            team = Engine._team_size(None)
         if depth is None:
-            depth = wave_depth(Engine._team_size(None))
+            depth = wave_depth(team)
         H = reach(model.beam_i, model.beam_j)
         lag = 1 + -(-H // WAVE_BLOCK)
         blocks = -(-model.n_polygons // WAVE_BLOCK)
-        return lag, blocks >= depth * lag and model.n_polygons >= WAVE_MIN_POLYGONS
+        return lag, blocks >= depth * lag and model.n_polygons >= wave_min_polygons(team)
 
     @staticmethod
     def _team_size(team: int | None) -> int:
