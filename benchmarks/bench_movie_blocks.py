@@ -40,6 +40,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from taichi_shrink.bench import describe_machine, machine_info
+
 ROOT = Path(__file__).resolve().parent.parent
 
 _CHILD = r'''
@@ -205,11 +207,11 @@ def main(argv: list[str] | None = None) -> int:
         print(head + ": per frame at the default interval, " + ", ".join(
             f"{v} {100 * statistics.median(ov):+.1f} %" for v, ov in every.items())
             + f" (medians of {', '.join(str(len(ov)) for ov in every.values())} blocks; load average "
-            f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
+            f"{os.getloadavg()[0]:.2f} on {describe_machine(machine_info())})")
     else:
         ov = every["both"]
         print(head + f": a movie at the default interval adds {100 * statistics.median(ov):+.1f} % "
-              f"(median of {len(ov)} blocks; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores)")
+              f"(median of {len(ov)} blocks; load average {os.getloadavg()[0]:.2f} on {describe_machine(machine_info())})")
     return 0
 
 

@@ -20,6 +20,8 @@ import time
 
 import numpy as np
 
+from taichi_shrink.bench import describe_machine, machine_info
+
 
 def crack_state(lattice, rng: np.random.Generator, cell: float = 12.0, eps_th: float = 0.03):
     """A made-up state with a cellular crack network of cells of about ``cell`` [cm]."""
@@ -68,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"L = {args.L}: {lattice.n_polygons} polygons, {lattice.n_beams} beams, "
           f"{100 * state['broken_fraction']:.1f} % broken; {args.width} x {args.width} pixels, "
           f"arch {args.arch}, {args.threads} threads, method {args.method}, "
-          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+          f"load average {os.getloadavg()[0]:.2f} on {describe_machine(machine_info())}")
     for mode in args.modes.split(","):
         renderer.render(mode, **state)                  # compile + warm up
         renderer.render(mode, **state)

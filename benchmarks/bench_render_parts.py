@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from taichi_shrink.bench import describe_machine, machine_info
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -93,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         yuv = np.empty(yuv420p_size(h, w), np.uint8)
         print(f"L = {args.L}: {lattice.n_polygons} polygons, {lattice.n_beams} beams, "
               f"{100 * state['broken_fraction']:.1f} % broken; {w} x {h} pixels, {args.threads} threads, "
-              f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+              f"load average {os.getloadavg()[0]:.2f} on {describe_machine(machine_info())}")
         shown = []
         for r in renderers:                     # compile, warm up, compare
             img = r.render("strain", **state)

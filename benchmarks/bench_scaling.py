@@ -87,8 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--precision", choices=("f64", "f32"), default="f64", help="--in-process: precision")
     args = ap.parse_args(argv)
     sizes = [int(x) for x in args.sizes.split(",")]
+    from taichi_shrink.bench import describe_machine, machine_info
     if args.in_process:
         in_process(sizes, args.threads, args.rounds, args.beam_steps, args.precision)
+        print(f"on {describe_machine(machine_info())}")
         return 0
     runs: dict[int, list[float]] = {L: [] for L in sizes}
     for r in range(args.rounds):
@@ -102,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     for L in sizes:
         print(f"| {L} | {', '.join(f'{x / 1e6:.1f}' for x in runs[L])} | {med[L] / 1e6:.1f} | {med[L] / mean:.2f} |")
     print(f"\nfastest / slowest median: {max(med.values()) / min(med.values()):.2f}")
+    print(f"on {describe_machine(machine_info())}")
     return 0
 
 

@@ -121,6 +121,9 @@ def write_table(rows: list[dict], rounds: int, out: str) -> None:
             + ("(fastest of the rounds) | median | slowest " if several else "")
             + "| bytes/polygon | numpy ratio |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    if rows and "cpu" in rows[0]:                 # rows saved before the machine was recorded lack it
+        from taichi_shrink.bench import describe_machine
+        lines = [f"Measured on {describe_machine(rows[0])}.", ""] + lines
     for r in rows:
         rates = sorted(r["beam_steps_per_s_rounds"])
         ratio = f"{r['ratio_vs_numpy']:.0f}x ({r['numpy_beam_steps_per_s'] / 1e6:.2f} M)" if "ratio_vs_numpy" in r else ""

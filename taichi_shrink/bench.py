@@ -93,7 +93,7 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
            # the process's CPU time over the wall time of the timed steps: the team's threads
            # spin while they wait, so below the team's size they lost their cores to other work
            "cores_used": cpu / wall,
-           "machine": platform.processor() or platform.machine()}
+           "machine": platform.machine(), **machine_info()}
     if baseline:
         ref = _reference_module()
         q = eng.get_q(0)
@@ -106,6 +106,45 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
         out["numpy_beam_steps_per_s"] = b0 / sec
         out["ratio_vs_numpy"] = out["beam_steps_per_s"] / out["numpy_beam_steps_per_s"]
     return out
+
+
+def machine_info() -> dict:
+    """What a timing was measured on, as far as Linux tells: the CPU's model name
+    (``/proc/cpuinfo``; else :func:`platform.processor`), the cores this process may run
+    on, and each cache of core 0 (``/sys/devices/system/cpu/cpu0/cache``): level, type,
+    size [KiB], ways and the CPUs sharing it. Machines of one name differ here from day
+    to day, and a rate is comparable only with one measured on the same CPU."""
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() in ("model name", "Model", "cpu model"):
+                model = value.strip()
+                break
+    except OSError:
+        pass
+    caches = []
+    for d in sorted(Path("/sys/devices/system/cpu/cpu0/cache").glob("index*")):
+        try:
+            entry = {name: (d / name).read_text().strip()
+                     for name in ("level", "type", "size", "ways_of_associativity", "shared_cpu_list")}
+            size = entry["size"]                   # "32K", "512K", "32768K" (or "2M")
+            kib = int(size[:-1]) * {"K": 1, "M": 1024}[size[-1]] if size[-1] in "KM" else int(size) // 1024
+            caches.append({"level": int(entry["level"]), "type": entry["type"], "size_kib": kib,
+                           "ways": int(entry["ways_of_associativity"]), "shared_cpus": entry["shared_cpu_list"]})
+        except (OSError, ValueError):
+            continue
+    return {"cpu": model or platform.processor() or platform.machine(), "cores": cores(), "caches": caches}
+
+
+def describe_machine(info: dict) -> str:
+    """One line of :func:`machine_info`: ``AMD EPYC, 2 cores; L1d 32 KiB, L2 512 KiB, L3 32 MiB``."""
+    def size(kib: int) -> str:
+        return f"{kib // 1024} MiB" if kib >= 1024 and kib % 1024 == 0 else f"{kib} KiB"
+    parts = [f"L{c['level']}{'d' if c['type'] == 'Data' else 'i' if c['type'] == 'Instruction' else ''} "
+             f"{size(c['size_kib'])}" for c in info["caches"] if c["type"] != "Instruction"]
+    n = info["cores"]
+    return f"{info['cpu']}, {n} core{'' if n == 1 else 's'}" + (f"; {', '.join(parts)}" if parts else "")
 
 
 def _field_bytes(eng) -> int:
@@ -132,6 +171,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         line += (f"; numpy reference {res['numpy_beam_steps_per_s'] / 1e6:.2f} M beam-steps/s, "
                  f"ratio {res['ratio_vs_numpy']:.1f}x")
     print(line)
+    print(f"on {describe_machine(res)}")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     return 0

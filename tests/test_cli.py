@@ -117,8 +117,10 @@ def test_bench_writes_its_throughput_and_the_numpy_ratio(ti_f64, tmp_path, capsy
     assert 0 < res["broken_beams"] < res["beams"]                 # breaking active
     assert res["ratio_vs_numpy"] == pytest.approx(res["beam_steps_per_s"] / res["numpy_beam_steps_per_s"])
     assert 0 < res["cores_used"] <= THREADS + 0.5
+    assert res["cpu"] and res["cores"] >= 1 and all(c["size_kib"] > 0 for c in res["caches"])
     printed = capsys.readouterr().out
     assert "M beam-steps/s" in printed and "cores used" in printed and "ratio" in printed
+    assert f"on {res['cpu']}, {res['cores']} core" in printed
     assert main(["bench", "--L", "2"]) == 2
     assert "'--L' = 2" in capsys.readouterr().err
 
@@ -235,3 +237,16 @@ def test_a_failed_atomic_write_names_the_file_and_leaves_nothing(tmp_path):
         with atomic_write(tmp_path / "other.csv"):
             raise ValueError("not an OSError")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.csv"]
+
+
+def test_machine_line_names_the_cpu_and_its_caches():
+    """The line `bench` prints under its rate: the CPU, its cores, the data and unified
+    caches (instruction caches left out), sizes in KiB or whole MiB."""
+    from taichi_shrink.bench import describe_machine
+    info = {"cpu": "AMD EPYC", "cores": 2, "caches": [
+        {"level": 1, "type": "Data", "size_kib": 32, "ways": 8, "shared_cpus": "0"},
+        {"level": 1, "type": "Instruction", "size_kib": 32, "ways": 8, "shared_cpus": "0"},
+        {"level": 2, "type": "Unified", "size_kib": 2048, "ways": 16, "shared_cpus": "0"},
+        {"level": 3, "type": "Unified", "size_kib": 1536, "ways": 12, "shared_cpus": "0-1"}]}
+    assert describe_machine(info) == "AMD EPYC, 2 cores; L1d 32 KiB, L2 2 MiB, L3 1536 KiB"
+    assert describe_machine({"cpu": "x86_64", "cores": 1, "caches": []}) == "x86_64, 1 core"
