@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ParameterError
-from .runtime import cores
+from .runtime import caches, cores
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
            "polygons": sim.model.n_polygons,
            "beams": nb, "steps": steps, "wall_s": wall, "steps_per_s": steps / wall,
            "beam_steps_per_s": steps * nb / wall, "broken_beams": broken,
-           "bytes_per_polygon": _field_bytes(eng) / sim.model.n_polygons,
+           "bytes_per_polygon": eng.field_bytes() / sim.model.n_polygons,
            # the process's CPU time over the wall time of the timed steps: the team's threads
            # spin while they wait, so below the team's size they lost their cores to other work
            "cores_used": cpu / wall,
@@ -123,18 +123,8 @@ def machine_info() -> dict:
                 break
     except OSError:
         pass
-    caches = []
-    for d in sorted(Path("/sys/devices/system/cpu/cpu0/cache").glob("index*")):
-        try:
-            entry = {name: (d / name).read_text().strip()
-                     for name in ("level", "type", "size", "ways_of_associativity", "shared_cpu_list")}
-            size = entry["size"]                   # "32K", "512K", "32768K" (or "2M")
-            kib = int(size[:-1]) * {"K": 1, "M": 1024}[size[-1]] if size[-1] in "KM" else int(size) // 1024
-            caches.append({"level": int(entry["level"]), "type": entry["type"], "size_kib": kib,
-                           "ways": int(entry["ways_of_associativity"]), "shared_cpus": entry["shared_cpu_list"]})
-        except (OSError, ValueError):
-            continue
-    return {"cpu": model or platform.processor() or platform.machine(), "cores": cores(), "caches": caches}
+    return {"cpu": model or platform.processor() or platform.machine(), "cores": cores(),
+            "caches": [dict(c) for c in caches()]}
 
 
 def describe_machine(info: dict) -> str:
@@ -145,19 +135,6 @@ def describe_machine(info: dict) -> str:
              f"{size(c['size_kib'])}" for c in info["caches"] if c["type"] != "Instruction"]
     n = info["cores"]
     return f"{info['cpu']}, {n} core{'' if n == 1 else 's'}" + (f"; {', '.join(parts)}" if parts else "")
-
-
-def _field_bytes(eng) -> int:
-    total = 0
-    for name, v in vars(eng).items():
-        fields = v if isinstance(v, list) else [v]
-        for f in fields:
-            if hasattr(f, "shape") and hasattr(f, "dtype") and hasattr(f, "to_numpy") and hasattr(f, "snode"):
-                n = int(np.prod(f.shape))
-                width = 8 if "64" in str(f.dtype) else 4
-                comps = int(np.prod(getattr(f, "n", 1) * getattr(f, "m", 1))) if hasattr(f, "n") else 1
-                total += n * width * comps
-    return total + eng.layout.pad_bytes            # the gaps between the arrays (engine/layout.py)
 
 
 def cmd_bench(args: argparse.Namespace) -> int:

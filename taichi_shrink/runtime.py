@@ -9,16 +9,18 @@ compiled kernel is dropped).
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import logging
 import numbers
 import os
+from pathlib import Path
 
 import taichi as ti
 
 from .errors import ParameterError
 
-__all__ = ["init", "current", "real_dtype", "cores"]
+__all__ = ["init", "current", "real_dtype", "cores", "caches", "l2_bytes"]
 
 log = logging.getLogger(__name__)
 _STATE: dict | None = None
@@ -32,6 +34,37 @@ def cores() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
+
+
+def _kib(size: str) -> int:
+    """A cache size as sysfs writes it ("32K", "512K", "32768K", "2M", or bytes) [KiB]."""
+    size = size.strip()
+    if size[-1:] in ("K", "M", "G"):
+        return int(size[:-1]) * {"K": 1, "M": 1024, "G": 1024 * 1024}[size[-1]]
+    return int(size) // 1024
+
+
+@functools.lru_cache(maxsize=1)
+def caches() -> tuple[dict, ...]:
+    """The caches of CPU 0, as Linux describes them (``/sys/devices/system/cpu/cpu0/cache``):
+    each one's level, type (``Data``, ``Instruction``, ``Unified``), size [KiB], ways and
+    the CPUs sharing it; empty where the platform does not say."""
+    found = []
+    for d in sorted(Path("/sys/devices/system/cpu/cpu0/cache").glob("index*")):
+        try:
+            entry = {name: (d / name).read_text().strip()
+                     for name in ("level", "type", "size", "ways_of_associativity", "shared_cpu_list")}
+            found.append({"level": int(entry["level"]), "type": entry["type"], "size_kib": _kib(entry["size"]),
+                          "ways": int(entry["ways_of_associativity"]), "shared_cpus": entry["shared_cpu_list"]})
+        except (OSError, ValueError, KeyError, IndexError):
+            continue
+    return tuple(found)
+
+
+def l2_bytes() -> int | None:
+    """Size of a core's L2 cache [bytes] (:func:`caches`), None where it is not known."""
+    sizes = [c["size_kib"] for c in caches() if c["level"] == 2 and c["type"] != "Instruction"]
+    return 1024 * sizes[0] if sizes else None
 
 
 def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,

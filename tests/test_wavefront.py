@@ -30,7 +30,7 @@ def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, m
     from taichi_shrink.simulation import Simulation
 
     ts.init(arch="cpu", threads=max(THREADS, team), precision="f64")   # restarts only if more threads
-    monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", {1: 0})
+    monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
     if block is not None:
         monkeypatch.setattr(engine_module, "WAVE_BLOCK", block)
     p = Params(L=L, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
@@ -165,7 +165,7 @@ def test_wavefront_batch_stored_by_levels_equals_each_sample_alone(ti_f64, monke
     from taichi_shrink.engine import engine as engine_module
     from taichi_shrink.simulation import Simulation
 
-    monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", {1: 0})
+    monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
     monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
     ps = [Params(L=40, until=0.026, strain_rate=2.0, delta=d, seed=s) for d, s in ((0.0, 1), (0.7, 3))]
     sim = Simulation(ps, serial=True)
@@ -199,7 +199,7 @@ def test_checkpoint_of_a_layer_stored_by_levels_is_in_the_models_order(ti_f64, m
         def close(self):
             pass
 
-    monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", {1: 0})
+    monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
     monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
     p = Params(L=40, until=0.024, strain_rate=2.0, delta=0.5, seed=4)
     ref = simulate(p, serial=False)
@@ -231,7 +231,7 @@ def test_an_engine_stored_by_levels_reloaded_with_another_layer(ti_f64, monkeypa
     from taichi_shrink.engine import engine as engine_module
     from taichi_shrink.simulation import Simulation
 
-    monkeypatch.setattr(engine_module, "WAVE_MIN_POLYGONS", {1: 0})
+    monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
     monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
     first, second = (Params(L=40, until=0.024, strain_rate=2.0, delta=0.3, seed=s) for s in (0, 2))
     a = Simulation(first, serial=True)
@@ -247,23 +247,41 @@ def test_an_engine_stored_by_levels_reloaded_with_another_layer(ti_f64, monkeypa
     np.testing.assert_array_equal(rb.data.history["kinetic_energy"], rf.data.history["kinetic_energy"])
 
 
-def test_wavefront_threshold_depends_on_the_team():
-    """One thread takes the wavefront kernel from 16,384 polygons (L = 128), teams of two
-    or more from 65,536 (L = 256): a layer of 25,600 polygons runs it on one thread only,
-    one of 12,544 on neither."""
+def test_wavefront_threshold_is_sixteen_l2_caches_per_team_thread(monkeypatch):
+    """The wavefront kernel runs where a layer's fields take 16 times the L2 caches of the
+    team's cores or more: with 512 KiB per core, from 8 MiB on one thread (an L = 104
+    layer, not L = 80) and 16 MiB on two (L = 160); with 2 MiB, 64 MiB on two (L = 256,
+    not L = 160); 1 MiB per core where the machine does not say."""
     from types import SimpleNamespace
 
+    import taichi_shrink.runtime as runtime
     from taichi_shrink.engine import Engine
-    from taichi_shrink.engine.engine import WAVE_MIN_POLYGONS, wave_min_polygons
+    from taichi_shrink.engine.engine import FIELD_BYTES_PER_POLYGON, wave_min_bytes
 
-    assert wave_min_polygons(1) == WAVE_MIN_POLYGONS[1] == 1 << 14
-    assert wave_min_polygons(2) == wave_min_polygons(8) == WAVE_MIN_POLYGONS[2] == 1 << 16
-    assert wave_min_polygons(0) == WAVE_MIN_POLYGONS[1]
-
-    def chain(n):                    # polygons joined in a row: every beam reaches one ahead
+    def layer(L):                    # polygons joined in a row: every beam reaches one ahead
+        n = L * L
         return SimpleNamespace(n_polygons=n, beam_i=np.arange(n - 1), beam_j=np.arange(1, n))
 
-    assert Engine.wave_plan(chain(160 * 160), team=1) == (2, True)
-    assert Engine.wave_plan(chain(160 * 160), team=2) == (2, False)
-    assert Engine.wave_plan(chain(256 * 256), team=2) == (2, True)
-    assert Engine.wave_plan(chain(112 * 112), team=1) == (2, False)
+    monkeypatch.setattr(runtime, "l2_bytes", lambda: 512 * 1024)
+    assert (wave_min_bytes(1), wave_min_bytes(2)) == (8 << 20, 16 << 20)
+    assert Engine.wave_plan(layer(80), team=1) == (2, False)          # 7.1 MB
+    assert Engine.wave_plan(layer(104), team=1) == (2, True)          # 12.0 MB
+    assert Engine.wave_plan(layer(104), team=2) == (2, False)
+    assert Engine.wave_plan(layer(160), team=2) == (2, True)          # 28.5 MB
+    # the engine's own field size decides, where it is given (f32 fields are smaller)
+    assert Engine.wave_plan(layer(160), team=2, field_bytes=16 << 20) == (2, True)
+    assert Engine.wave_plan(layer(160), team=2, field_bytes=(16 << 20) - 1) == (2, False)
+    monkeypatch.setattr(runtime, "l2_bytes", lambda: 2048 * 1024)
+    assert Engine.wave_plan(layer(160), team=2) == (2, False)
+    assert Engine.wave_plan(layer(256), team=2) == (2, True)          # 72.9 MB >= 64 MiB
+    monkeypatch.setattr(runtime, "l2_bytes", lambda: None)
+    assert wave_min_bytes(2) == 32 << 20
+    assert FIELD_BYTES_PER_POLYGON * 160 * 160 < 32 << 20 <= FIELD_BYTES_PER_POLYGON * 176 * 176
+
+
+def test_cache_sizes_as_sysfs_writes_them():
+    from taichi_shrink.runtime import _kib, caches, l2_bytes
+    assert [_kib(s) for s in ("32K", "512K", "32768K", "2M", "1G", "65536")] == \
+        [32, 512, 32768, 2048, 1 << 20, 64]
+    l2 = [c for c in caches() if c["level"] == 2]
+    assert l2_bytes() == (1024 * l2[0]["size_kib"] if l2 else None)

@@ -41,7 +41,7 @@ from .order import level_order, reach, storage_model
 from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
-__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth", "wave_min_polygons"]
+__all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth", "wave_min_bytes"]
 
 log = logging.getLogger(__name__)
 
@@ -60,12 +60,18 @@ WAVE_BLOCK = 128
 WAVE_STEPS_PER_THREAD = 4
 #: a number: that many steps swept together whatever the team (probes); None: the above
 WAVE_DEPTH: int | None = None
-#: the wavefront kernel runs for layers of at least this many polygons, by the team's
-#: threads (:func:`wave_min_polygons`): on one thread from L = 128 (x1.11 over the team
-#: kernel at L = 104 and 128, x1.27 at 160, x0.92 at 80: OPTIMISATION.md 69), on two or
-#: more from L = 256 (at L = 80 slower than the team kernel, at L = 160 no faster: 43,
-#: 47, 58)
-WAVE_MIN_POLYGONS: dict[int, int] = {1: 1 << 14, 2: 1 << 16}
+#: the wavefront kernel runs for layers whose fields take at least this many times the
+#: L2 caches of the team's cores (:func:`wave_min_bytes`). Where it starts to beat the team
+#: kernel depends on the CPU: with 2 MiB of L2 per core from L = 256 on two threads (at
+#: L = 160 x0.87: OPTIMISATION.md 43, 47, 58), with 512 KiB from L = 104 on one thread
+#: and L = 160 on two (x1.11 at L = 104, x0.92 at L = 80 on one; x1.17 at L = 160, x1.02
+#: at 128 on two: 69, 70); 16 puts the switch between those sizes on both
+WAVE_L2_FACTOR = 16
+#: a core's L2 cache [bytes] where the machine does not say (Linux's sysfs does)
+WAVE_L2_DEFAULT = 1 << 20
+#: an engine's field bytes per polygon in f64 (1,112 at L = 320: `taichi-shrink bench`),
+#: for :meth:`Engine.wave_plan` of a model without an engine
+FIELD_BYTES_PER_POLYGON = 1112
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
 #: the team's launches of at least TEAM_WATCH_LAUNCH s are watched over windows of
@@ -85,11 +91,12 @@ def wave_depth(team: int) -> int:
     return int(WAVE_DEPTH) if WAVE_DEPTH is not None else WAVE_STEPS_PER_THREAD * max(1, int(team))
 
 
-def wave_min_polygons(team: int) -> int:
-    """The fewest polygons for which the wavefront kernel runs with a team of ``team``
-    threads: the WAVE_MIN_POLYGONS entry of the largest team size up to ``team``."""
-    sizes = [k for k in WAVE_MIN_POLYGONS if k <= max(1, int(team))] or [min(WAVE_MIN_POLYGONS)]
-    return int(WAVE_MIN_POLYGONS[max(sizes)])
+def wave_min_bytes(team: int) -> int:
+    """The smallest field size [bytes] of a layer the wavefront kernel runs for with a team
+    of ``team`` threads: WAVE_L2_FACTOR times the L2 caches of ``team`` cores
+    (:func:`~taichi_shrink.runtime.l2_bytes`, else WAVE_L2_DEFAULT each)."""
+    from ..runtime import l2_bytes
+    return int(WAVE_L2_FACTOR * max(1, int(team)) * (l2_bytes() or WAVE_L2_DEFAULT))
 
 
 def capacity(n: int) -> int:
@@ -232,6 +239,10 @@ class Engine:
         self._launched = set()                # the one-launch kernels run (compiled) so far
         self.load(model)
 
+    def field_bytes(self) -> int:
+        """Bytes of this engine's fields, the gaps of their layout included."""
+        return int(self.layout.offset)
+
     def alive(self) -> bool:
         """Whether this engine's fields still exist: the Taichi runtime it was built in is
         the current one (a restart, :func:`taichi_shrink.init` with other settings or
@@ -294,11 +305,11 @@ class Engine:
         # wavefront kernel runs, by levels (engine/order.py), which shortens its lag; the
         # fields' element k is the model's polygon _order[k], beam _beams[k]
         self._store, self._order, self._beams = model, None, None
-        lag, self.wave = self.wave_plan(model, self.wave_depth, self.team)
+        lag, self.wave = self.wave_plan(model, self.wave_depth, self.team, self.field_bytes())
         order = level_order(model) if self.wave and self.serial and self.storage == "levels" else None
         if order is not None:
             stored, beams = storage_model(model, order)
-            lag_s, wave_s = self.wave_plan(stored, self.wave_depth, self.team)
+            lag_s, wave_s = self.wave_plan(stored, self.wave_depth, self.team, self.field_bytes())
             if wave_s and lag_s < lag:
                 self._store, self._order, self._beams = stored, order, beams
                 self._inv_p, self._inv_b = np.argsort(order), np.argsort(beams)
@@ -330,10 +341,12 @@ class Engine:
         return np.searchsorted(owner, np.arange(model.n_polygons + 1), side="left").astype(np.int32)
 
     @staticmethod
-    def wave_plan(model: Model, depth: int | None = None, team: int | None = None) -> tuple[int, bool]:
+    def wave_plan(model: Model, depth: int | None = None, team: int | None = None,
+                  field_bytes: int | None = None) -> tuple[int, bool]:
         """The wavefront kernel's lag g [blocks] and whether it runs for this layer with a
-        team of ``team`` threads sweeping ``depth`` steps together (defaults: the team a
-        default engine has, and its :func:`wave_depth`).
+        team of ``team`` threads sweeping ``depth`` steps together, its fields taking
+        ``field_bytes`` (defaults: the team a default engine has, its :func:`wave_depth`,
+        and FIELD_BYTES_PER_POLYGON per polygon).
 
         Beams reach at most H = max |j - i| polygons ahead of their owner (in the model's
         order up to two rows of the seed grid, as a cell can touch one two rows away; one
@@ -341,17 +354,19 @@ class Engine:
         stores a layer in for this kernel), so a block of WAVE_BLOCK polygons at step n
         touches the polygons up to H past its end: step n may work on block c once step
         n - 1 is g = 1 + ceil(H / WAVE_BLOCK) blocks ahead, and the two blocks then touch
-        disjoint polygons. It runs for layers of :func:`wave_min_polygons` or more with at
-        least depth * g blocks (the sweep of the step ``depth`` later starts behind that
-        of the last step)."""
+        disjoint polygons. It runs for layers whose fields take :func:`wave_min_bytes` or
+        more and that have at least depth * g blocks (the sweep of the step ``depth``
+        later starts behind that of the last step)."""
         if team is None:
             team = Engine._team_size(None)
         if depth is None:
             depth = wave_depth(team)
+        if field_bytes is None:
+            field_bytes = FIELD_BYTES_PER_POLYGON * model.n_polygons
         H = reach(model.beam_i, model.beam_j)
         lag = 1 + -(-H // WAVE_BLOCK)
         blocks = -(-model.n_polygons // WAVE_BLOCK)
-        return lag, blocks >= depth * lag and model.n_polygons >= wave_min_polygons(team)
+        return lag, blocks >= depth * lag and field_bytes >= wave_min_bytes(team)
 
     @staticmethod
     def _team_size(team: int | None) -> int:
