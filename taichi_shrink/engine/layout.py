@@ -7,9 +7,11 @@ beam arrays, whose capacity (:func:`~taichi_shrink.engine.engine.capacity`) is a
 of a power of two, element i of every array of one element size then lies at the same
 address modulo 4 KiB. The kernels read and write element i of many such arrays together
 (a polygon's six Gear derivatives, its force, its constants), and those lines then all
-compete for one set of the 12-way L1 data cache (48 KiB, 64 sets of 64-byte lines, so
-addresses 4 KiB apart share a set) and one set of the 16-way L2 (2 MiB, addresses
-128 KiB apart), and a load that follows a store 4 KiB apart waits for it (4K aliasing).
+compete for one set of the L1 data cache and one of the L2, and a load that follows a
+store 4 KiB apart waits for it (4K aliasing). The L1 data caches of the machines measured
+here have 64 sets of 64-byte lines, so addresses 4 KiB apart share a set (12-way, 48 KiB;
+and 8-way, 32 KiB, on the AMD EPYC), and their L2s put addresses 128 KiB (16-way, 2 MiB)
+or 64 KiB (8-way, 512 KiB) apart into one set.
 
 :class:`StaggeredFields` creates the fields with a gap of whole cache lines before each
 array, so that array k starts at cache line ``(k * STAGGER) % 64`` of a 4 KiB page: no two
