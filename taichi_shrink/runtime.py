@@ -25,6 +25,14 @@ __all__ = ["init", "current", "real_dtype", "cores", "caches", "l2_bytes"]
 log = logging.getLogger(__name__)
 _STATE: dict | None = None
 
+#: the most Taichi's offline cache of compiled kernels (``~/.cache/taichi``) may hold
+#: [bytes]. Taichi's default, 100 MiB, is less than the kernels this package compiles for
+#: its field shapes, precisions, team sizes and integrators (a run of the test suite
+#: fills it), and past it Taichi deletes the least recently used quarter, which then
+#: compile again: a first ``taichi-shrink run`` after such a cleaning spent 8.5 s of a
+#: 10.2 s run in ``compile_kernel`` (cProfile, L = 80 to strain 0.005)
+OFFLINE_CACHE_BYTES = 1 << 30
+
 
 def cores() -> int:
     """CPU cores this process may run on [count]: its CPU affinity (``taskset``, or the
@@ -100,7 +108,7 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
     ti.set_logging_level(ti.WARN)   # no "Starting on arch" banner
     fp = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(default_fp=fp, default_ip=ti.i32, debug=debug, random_seed=0, fast_math=False,
-                  log_level=ti.WARN, offline_cache=True)
+                  log_level=ti.WARN, offline_cache=True, offline_cache_max_size_of_files=OFFLINE_CACHE_BYTES)
     banner = io.StringIO()      # ti.init prints "[Taichi] Starting on arch=..." to stdout
     with contextlib.redirect_stdout(banner):
         if arch == "cpu":
