@@ -285,3 +285,14 @@ def test_cache_sizes_as_sysfs_writes_them():
         [32, 512, 32768, 2048, 1 << 20, 64]
     l2 = [c for c in caches() if c["level"] == 2]
     assert l2_bytes() == (1024 * l2[0]["size_kib"] if l2 else None)
+
+
+def test_the_offline_cache_may_hold_every_kernel_the_package_compiles(ti_f64):
+    """Taichi's offline cache is allowed 1 GiB, not its default 100 MiB, past which it
+    deletes the least recently used quarter of the compiled kernels (which then compile
+    again in every run)."""
+    import taichi as ti
+
+    from taichi_shrink.runtime import OFFLINE_CACHE_BYTES
+    cfg = ti.lang.impl.current_cfg()
+    assert cfg.offline_cache and cfg.offline_cache_max_size_of_files == OFFLINE_CACHE_BYTES == 1 << 30
