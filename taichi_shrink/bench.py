@@ -131,8 +131,8 @@ def describe_machine(info: dict) -> str:
     """One line of :func:`machine_info`: ``AMD EPYC, 2 cores; L1d 32 KiB, L2 512 KiB, L3 32 MiB``."""
     def size(kib: int) -> str:
         return f"{kib // 1024} MiB" if kib >= 1024 and kib % 1024 == 0 else f"{kib} KiB"
-    parts = [f"L{c['level']}{'d' if c['type'] == 'Data' else 'i' if c['type'] == 'Instruction' else ''} "
-             f"{size(c['size_kib'])}" for c in info["caches"] if c["type"] != "Instruction"]
+    parts = [f"L{c['level']}{'d' if c['type'] == 'Data' else ''} {size(c['size_kib'])}"
+             for c in info["caches"] if c["type"] != "Instruction"]
     n = info["cores"]
     return f"{info['cpu']}, {n} core{'' if n == 1 else 's'}" + (f"; {', '.join(parts)}" if parts else "")
 

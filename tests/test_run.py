@@ -373,3 +373,22 @@ def test_fast_forwarded_elastic_stage_leaves_the_cracks_unchanged(ti_f64, delta)
     nb_slow = [(slow.broken_at <= e).mean() for e in grid]
     nb_fast = [(fast.broken_at <= e).mean() for e in grid]
     np.testing.assert_allclose(nb_fast, nb_slow, atol=0.01)
+
+
+def test_cache_sizes_as_sysfs_writes_them():
+    from taichi_shrink.runtime import _kib, caches, l2_bytes
+    assert [_kib(s) for s in ("32K", "512K", "32768K", "2M", "1G", "65536")] == \
+        [32, 512, 32768, 2048, 1 << 20, 64]
+    l2 = [c for c in caches() if c["level"] == 2]
+    assert l2_bytes() == (1024 * l2[0]["size_kib"] if l2 else None)
+
+
+def test_the_offline_cache_may_hold_every_kernel_the_package_compiles(ti_f64):
+    """Taichi's offline cache is allowed 1 GiB, not its default 100 MiB, past which it
+    deletes the least recently used quarter of the compiled kernels (which then compile
+    again in every run)."""
+    import taichi as ti
+
+    from taichi_shrink.runtime import OFFLINE_CACHE_BYTES
+    cfg = ti.lang.impl.current_cfg()
+    assert cfg.offline_cache and cfg.offline_cache_max_size_of_files == OFFLINE_CACHE_BYTES == 1 << 30
