@@ -18,13 +18,17 @@ def _fresh_taichi(ti_f64):
     yield
 
 
-@pytest.mark.parametrize("team, L, block", [(1, 40, 64), (2, 40, 64), (2, 64, None)])
-def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, monkeypatch, team, L, block):
+@pytest.mark.parametrize("team, L, block, depth",
+                         [(1, 40, 64, 4), (1, 40, 64, 8), (2, 40, 64, None), (2, 64, None, None)])
+def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, monkeypatch, team, L, block,
+                                                                       depth):
     """The wavefront kernel (several steps swept through the layer together, for large
     layers, which the engine stores by levels), here on small layers (blocks of 64
     polygons at L = 40, and the kernel's own block size at L = 64, so that the layer
-    has enough blocks for the sweep), against the straightforward step in the model's
-    order: the same broken_at, breaking steps and kinetic energies, bit for bit, in f64."""
+    has enough blocks for the sweep), one thread sweeping 4 or 8 steps (what it sweeps
+    with a large or a small L2 cache) and a team of two its 8, against the
+    straightforward step in the model's order: the same broken_at, breaking steps and
+    kinetic energies, bit for bit, in f64."""
     from taichi_shrink.engine import Engine
     from taichi_shrink.engine import engine as engine_module
     from taichi_shrink.simulation import Simulation
@@ -33,11 +37,14 @@ def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, m
     monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
     if block is not None:
         monkeypatch.setattr(engine_module, "WAVE_BLOCK", block)
+    if depth is not None:
+        monkeypatch.setattr(engine_module, "WAVE_DEPTH", depth)
     p = Params(L=L, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
     straight = simulate(p, serial=False)
     assert np.isfinite(straight.broken_at).sum() > 100          # a real crack pattern
     sim = Simulation([p], serial=True, team=team)
     assert sim.engine.wave and sim.engine.team == team
+    assert sim.engine.wave_depth == (depth or 8)
     # stored by levels (engine/order.py), which shortens the lag
     assert sim.engine._order is not None and sim.engine.wave_lag[None] < Engine.wave_plan(sim.model)[0]
     wave = sim.run()[0]
@@ -278,3 +285,23 @@ def test_wavefront_threshold_is_sixteen_l2_caches_per_team_thread(monkeypatch):
     assert wave_min_bytes(2) == 32 << 20
     assert FIELD_BYTES_PER_POLYGON * 160 * 160 < 32 << 20 <= FIELD_BYTES_PER_POLYGON * 176 * 176
 
+
+
+def test_wavefront_depth_is_four_steps_per_thread_and_eight_below_2_mib_of_l2(monkeypatch):
+    """The wavefront kernel sweeps four steps per team thread together; where a core's L2
+    is below 2 MiB (or not known: 1 MiB assumed), at least eight; WAVE_DEPTH overrides
+    both."""
+    import taichi_shrink.runtime as runtime
+    from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.engine.engine import wave_depth
+
+    monkeypatch.setattr(runtime, "l2_bytes", lambda: 2048 * 1024)
+    assert [wave_depth(t) for t in (1, 2, 4)] == [4, 8, 16]
+    monkeypatch.setattr(runtime, "l2_bytes", lambda: 2048 * 1024 - 1)
+    assert [wave_depth(t) for t in (1, 2, 4)] == [8, 8, 16]
+    monkeypatch.setattr(runtime, "l2_bytes", lambda: 512 * 1024)
+    assert [wave_depth(t) for t in (1, 2, 4)] == [8, 8, 16]
+    monkeypatch.setattr(runtime, "l2_bytes", lambda: None)
+    assert wave_depth(1) == 8
+    monkeypatch.setattr(engine_module, "WAVE_DEPTH", 4)
+    assert wave_depth(1) == wave_depth(2) == 4

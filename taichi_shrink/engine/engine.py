@@ -56,8 +56,14 @@ WAVE_BLOCK = 128
 #: and steps each team thread keeps a block for: the kernel sweeps
 #: WAVE_STEPS_PER_THREAD x team steps through the layer together (:func:`wave_depth`; 8 on
 #: 2 threads: x1.12 over 4 at L = 320, and 16 no faster: entry 47; 4 on 1 thread: x1.02
-#: over 8 at L = 320 and 256: entry 62)
+#: over 8 at L = 320 and 256 with 2 MiB of L2 per core: entry 62)
 WAVE_STEPS_PER_THREAD = 4
+#: but at least WAVE_SMALL_L2_DEPTH steps where a core's L2 cache is below WAVE_DEEP_L2
+#: [bytes]: there one thread's band of four steps (~2,000 polygons, ~2.2 MB) is in the L3
+#: cache anyway, and eight steps read the layer from memory half as often (x1.02-1.08 on
+#: 1 thread at L = 104 to 320 with 512 KiB: entry 71)
+WAVE_SMALL_L2_DEPTH = 8
+WAVE_DEEP_L2 = 2 << 20
 #: a number: that many steps swept together whatever the team (probes); None: the above
 WAVE_DEPTH: int | None = None
 #: the wavefront kernel runs for layers whose fields take at least this many times the
@@ -87,8 +93,16 @@ TEAM_SHARE = 0.75
 
 def wave_depth(team: int) -> int:
     """Steps the wavefront kernel of a team of ``team`` threads sweeps through the layer
-    together: WAVE_STEPS_PER_THREAD per thread (or WAVE_DEPTH where it is set)."""
-    return int(WAVE_DEPTH) if WAVE_DEPTH is not None else WAVE_STEPS_PER_THREAD * max(1, int(team))
+    together: WAVE_STEPS_PER_THREAD per thread, at least WAVE_SMALL_L2_DEPTH where a core's
+    L2 is below WAVE_DEEP_L2 (:func:`~taichi_shrink.runtime.l2_bytes`, else
+    WAVE_L2_DEFAULT), or WAVE_DEPTH where it is set. The schedule changes no result."""
+    if WAVE_DEPTH is not None:
+        return int(WAVE_DEPTH)
+    from ..runtime import l2_bytes
+    depth = WAVE_STEPS_PER_THREAD * max(1, int(team))
+    if (l2_bytes() or WAVE_L2_DEFAULT) < WAVE_DEEP_L2:
+        depth = max(depth, WAVE_SMALL_L2_DEPTH)
+    return depth
 
 
 def wave_min_bytes(team: int) -> int:
