@@ -1,5 +1,6 @@
-"""The wavefront kernel (Engine._advance_wave, layers of 65,536 polygons or more): its
-schedule, element by element, and its runs against the straightforward step."""
+"""The wavefront kernel (Engine._advance_wave, for layers whose fields take 16 times the
+team's L2 caches or more): its schedule, element by element, and its runs against the
+straightforward step."""
 
 import numpy as np
 import pytest
@@ -8,6 +9,19 @@ import taichi_shrink as ts
 from taichi_shrink import Params
 from taichi_shrink.simulation import simulate
 from workers import THREADS
+
+
+#: the layer most runs here compare on (L = 40: enough blocks of 64 polygons for the sweep)
+RUN = Params(L=40, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
+_straight: dict = {}
+
+
+def straight(p: Params):
+    """The straightforward step's run of ``p`` (``Engine.step`` in the model's order),
+    made once in this module: several tests compare their runs with the same one."""
+    if p not in _straight:
+        _straight[p] = simulate(p, serial=False)
+    return _straight[p]
 
 
 @pytest.fixture(autouse=True)
@@ -39,18 +53,18 @@ def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, m
         monkeypatch.setattr(engine_module, "WAVE_BLOCK", block)
     if depth is not None:
         monkeypatch.setattr(engine_module, "WAVE_DEPTH", depth)
-    p = Params(L=L, until=0.026, strain_rate=2.0, delta=0.5, seed=2)
-    straight = simulate(p, serial=False)
-    assert np.isfinite(straight.broken_at).sum() > 100          # a real crack pattern
+    p = RUN.replace(L=L)
+    ref = straight(p)
+    assert np.isfinite(ref.broken_at).sum() > 100               # a real crack pattern
     sim = Simulation([p], serial=True, team=team)
     assert sim.engine.wave and sim.engine.team == team
     assert sim.engine.wave_depth == (depth or 8)
     # stored by levels (engine/order.py), which shortens the lag
     assert sim.engine._order is not None and sim.engine.wave_lag[None] < Engine.wave_plan(sim.model)[0]
     wave = sim.run()[0]
-    np.testing.assert_array_equal(wave.broken_at, straight.broken_at)
-    np.testing.assert_array_equal(wave.data.beams["broken_step"], straight.data.beams["broken_step"])
-    np.testing.assert_array_equal(wave.data.history["kinetic_energy"], straight.data.history["kinetic_energy"])
+    np.testing.assert_array_equal(wave.broken_at, ref.broken_at)
+    np.testing.assert_array_equal(wave.data.beams["broken_step"], ref.data.beams["broken_step"])
+    np.testing.assert_array_equal(wave.data.history["kinetic_energy"], ref.data.history["kinetic_energy"])
 
 
 def _wave_units(blocks: int, lag: int, depth: int, count: int):
@@ -174,12 +188,12 @@ def test_wavefront_batch_stored_by_levels_equals_each_sample_alone(ti_f64, monke
 
     monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
     monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
-    ps = [Params(L=40, until=0.026, strain_rate=2.0, delta=d, seed=s) for d, s in ((0.0, 1), (0.7, 3))]
+    ps = [RUN.replace(delta=0.0, seed=1), RUN]
     sim = Simulation(ps, serial=True)
     assert sim.engine.wave and sim.engine._order is not None
     batch = sim.run()
     for p, r in zip(ps, batch):
-        alone = simulate(p, serial=False)
+        alone = straight(p)
         assert np.isfinite(alone.broken_at).any()
         np.testing.assert_array_equal(r.broken_at, alone.broken_at)
         np.testing.assert_array_equal(r.data.beams["broken_step"], alone.data.beams["broken_step"])
@@ -208,8 +222,8 @@ def test_checkpoint_of_a_layer_stored_by_levels_is_in_the_models_order(ti_f64, m
 
     monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
     monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
-    p = Params(L=40, until=0.024, strain_rate=2.0, delta=0.5, seed=4)
-    ref = simulate(p, serial=False)
+    p = RUN
+    ref = straight(p)
     ck = tmp_path / "run.ckpt"
     sim = Simulation([p], serial=True)
     assert sim.engine._order is not None
@@ -240,7 +254,7 @@ def test_an_engine_stored_by_levels_reloaded_with_another_layer(ti_f64, monkeypa
 
     monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
     monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
-    first, second = (Params(L=40, until=0.024, strain_rate=2.0, delta=0.3, seed=s) for s in (0, 2))
+    first, second = RUN.replace(until=0.024, delta=0.3, seed=0), RUN
     a = Simulation(first, serial=True)
     order_a = a.engine._order.copy()
     a.run()
@@ -248,7 +262,7 @@ def test_an_engine_stored_by_levels_reloaded_with_another_layer(ti_f64, monkeypa
     assert b.engine is a.engine and b.engine.wave and b.engine._order is not None
     assert not np.array_equal(b.engine._order, order_a)          # the new layer's own levels
     rb = b.run()[0]
-    rf = simulate(second, serial=False)
+    rf = straight(second)
     np.testing.assert_array_equal(rb.broken_at, rf.broken_at)
     np.testing.assert_array_equal(rb.data.beams["broken_step"], rf.data.beams["broken_step"])
     np.testing.assert_array_equal(rb.data.history["kinetic_energy"], rf.data.history["kinetic_energy"])
