@@ -205,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     candidates = int(((fresh.contact_reach() >= 0.0) & ~intact).sum())   # pass Engine.may_touch
     out(f"contacts: {candidates} of the {broken} broken beams pass the bound to the exact overlap "
         f"(Engine.gap_reach) in the profiled state")
+    from taichi_shrink.bench import describe_machine, machine_info
+    out(f"on {describe_machine(machine_info())}")
     if args.out:
         from pathlib import Path
         Path(args.out).write_text("\n".join(lines) + "\n")
