@@ -19,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .errors import ParameterError
+from .runfile import check_writable
 from .runtime import caches, cores
 
 log = logging.getLogger(__name__)
@@ -35,7 +37,8 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arch", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--mode", choices=("auto", "serial", "parallel"), default="auto",
                    help="serial: the team kernel (a chunk of steps per launch, shared by the threads; "
-                        "the wavefront kernel for layers of 65,536 polygons or more); "
+                        "the wavefront kernel for layers whose fields take 16 times the team's L2 caches "
+                        "or more); "
                         "parallel: one launch per kernel per step (Engine.step); auto: team on the CPU")
     p.add_argument("--strain-ratio", type=float, default=0.8,
                    help="imposed strain in units of eps_th (0.8: breaking active; 0.3: elastic, no breaks)")
@@ -65,15 +68,16 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
     from .params import Params
     from .runtime import init
     from .simulation import Simulation
-    for name, v, lo in (("L", L, 3), ("batch", batch, 1), ("steps", steps, 1), ("threads", threads, 0)):
+    for name, v, lo in (("L", L, 3), ("batch", batch, 1), ("steps", steps, 1), ("warmup", warmup, 0),
+                        ("threads", threads, 0)):
         if v < lo:
             raise ParameterError(f"option '--{name}' = {v} is out of range; allowed: {name} >= {lo}")
+    if not 0 <= strain_ratio <= 2:
+        raise ParameterError(f"option '--strain-ratio' = {strain_ratio} is out of range; allowed: 0 <= ratio <= 2")
     init(arch, threads, precision)
     params = [Params(L=L, seed=s, precision=precision, arch=arch) for s in range(batch)]
     sim = Simulation(params, serial=None if mode == "auto" else mode == "serial")
     eng = sim.engine
-    if not 0 <= strain_ratio <= 2:
-        raise ParameterError(f"option '--strain-ratio' = {strain_ratio} is out of range; allowed: 0 <= ratio <= 2")
     eps = strain_ratio * params[0].eps_th
     eng.advance(0, warmup, 0.0, eps)
     ti.sync()
@@ -138,6 +142,8 @@ def describe_machine(info: dict) -> str:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.json:
+        check_writable(args.json, "JSON file")            # before the minutes of timing
     res = run_bench(args.L, args.batch, args.threads, args.steps, args.warmup, args.precision,
                     args.arch, args.mode, args.baseline, args.strain_ratio)
     line = (f"L={res['L']} batch={res['batch']} threads={res['threads']} {res['precision']} {res['mode']}: "
@@ -150,5 +156,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(line)
     print(f"on {describe_machine(res)}")
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=1))
+        with atomic_write(args.json) as tmp:
+            Path(tmp).write_text(json.dumps(res, indent=1))
     return 0

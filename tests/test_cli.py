@@ -123,6 +123,12 @@ def test_bench_writes_its_throughput_and_the_numpy_ratio(ti_f64, tmp_path, capsy
     assert f"on {res['cpu']}, {res['cores']} core" in printed
     assert main(["bench", "--L", "2"]) == 2
     assert "'--L' = 2" in capsys.readouterr().err
+    for argv, words in ((["--warmup", "-1"], "'--warmup' = -1"), (["--strain-ratio", "3"], "'--strain-ratio' = 3"),
+                        (["--json", "/proc/b.json"], "/proc/b.json"), (["--json", str(tmp_path)], "directory")):
+        assert main(["bench", "--L", "12", "--steps", "60", "--warmup", "20", *argv]) == 2
+        out, err = capsys.readouterr()
+        assert words in err and len(err.strip().splitlines()) == 1, err
+        assert out == ""                                   # refused before anything was timed
 
 
 def test_console_script_and_argparse_errors():
