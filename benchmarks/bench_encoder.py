@@ -3,13 +3,19 @@ piped to ffmpeg with the movie writer's own command line, as yuv420p planes (wha
 :class:`~taichi_shrink.viz.movie.MovieWriter` pipes: the rasterizer computes them while it
 resolves the frame) against rgb24 (ffmpeg converts), alternated in rounds.
 
-    python benchmarks/bench_encoder.py [--L 80] [--frames 60] [--rounds 3] [--threads 2]
+    python benchmarks/bench_encoder.py [--L 80] [--frames 60] [--rounds 3] [--threads 2] [--variants]
 
 The frames are strain frames of a made-up state (``bench_render.crack_state``) whose
 displacements and beam strains grow from frame to frame, as in a movie. Each encoding is
 timed by the CPU time of the ffmpeg process (user + system, from ``RUSAGE_CHILDREN``),
 which during a run is taken from the simulation's cores, by its wall time, and by the
 bytes piped per frame. Printed: every round, the medians and the ratio yuv420p / rgb24.
+
+``--variants`` times other encoders and settings on the same yuv420p frames instead, in
+rounds: the writer's own command line; the same with one frame repeated (what x264 costs
+where nothing changes from frame to frame); x264 at a constant QP of 30 (lower quality);
+OpenH264 (``libopenh264``, 8 Mb/s); and ffmpeg reading the frames without encoding them
+(``rawvideo`` to ``null``). Printed with each: the bytes written per frame.
 """
 
 from __future__ import annotations
@@ -44,12 +50,55 @@ def encode(cmd: list[str], frames: list[np.ndarray]) -> tuple[float, float]:
     return r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime, wall
 
 
+def variants(writer, h: int, w: int, frames: list[np.ndarray], rounds: int) -> int:
+    """ffmpeg's CPU per frame for other encoders and settings on the same yuv420p frames."""
+    n = len(frames)
+    with tempfile.TemporaryDirectory() as tmp:
+        base = writer.ffmpeg_command(h, w, Path(tmp) / "writer.mp4", "yuv420p")
+        head = base[:base.index("-an") + 1]                # the input side: raw yuv420p on a pipe
+
+        def out(name: str, *codec: str) -> list[str]:
+            return head + list(codec) + ["-f", "mp4", str(Path(tmp) / f"{name}.mp4")]
+
+        cases = {
+            "writer": (base, frames, Path(tmp) / "writer.mp4"),
+            "writer, one frame repeated": (out("repeated", *base[base.index("-an") + 1:-3]), [frames[n // 2]] * n,
+                                           Path(tmp) / "repeated.mp4"),
+            "x264 ultrafast, QP 30": (out("qp30", "-c:v", "libx264", "-preset", "ultrafast", "-qp", "30",
+                                          "-threads", "1"), frames, Path(tmp) / "qp30.mp4"),
+            "OpenH264, 8 Mb/s": (out("openh264", "-c:v", "libopenh264", "-b:v", "8M", "-threads", "1"), frames,
+                                 Path(tmp) / "openh264.mp4"),
+            "read only (rawvideo to null)": (head + ["-c:v", "rawvideo", "-f", "null", "-"], frames, None),
+        }
+        times: dict[str, list[float]] = {k: [] for k in cases}
+        sizes: dict[str, float] = {}
+        for r in range(rounds):
+            for name, (cmd, fr, made) in cases.items():
+                try:
+                    cpu, _ = encode(cmd, fr)
+                except RuntimeError:
+                    print(f"round {r + 1}: {name}: ffmpeg failed (encoder not in this build?)")
+                    continue
+                times[name].append(cpu)
+                if made is not None:
+                    sizes[name] = made.stat().st_size / n
+                print(f"round {r + 1}: {name:30s} ffmpeg CPU {1e3 * cpu / n:6.2f} ms per frame")
+    for name, t in times.items():
+        if t:
+            size = f", {sizes[name] / 1e3:7.1f} kB per frame" if name in sizes else ""
+            print(f"median {name:30s}: ffmpeg CPU {1e3 * statistics.median(t) / n:6.2f} ms per frame{size}")
+    from taichi_shrink.bench import describe_machine, machine_info
+    print(f"on {describe_machine(machine_info())}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--L", type=int, default=80)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--variants", action="store_true", help="other encoders and settings, see above")
     args = ap.parse_args(argv)
 
     from bench_render import crack_layer
@@ -72,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"L = {args.L}: {args.frames} strain frames of {w} x {h} pixels; "
           f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     writer = MovieWriter(Path(tempfile.gettempdir()) / "bench_encoder.mp4")
+    if args.variants:
+        return variants(writer, h, w, yuv, args.rounds)
     times: dict[str, list[tuple[float, float]]] = {"rgb24": [], "yuv420p": []}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
