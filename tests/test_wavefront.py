@@ -300,7 +300,6 @@ def test_wavefront_threshold_is_sixteen_l2_caches_per_team_thread(monkeypatch):
     assert FIELD_BYTES_PER_POLYGON * 160 * 160 < 32 << 20 <= FIELD_BYTES_PER_POLYGON * 176 * 176
 
 
-
 def test_wavefront_depth_is_four_steps_per_thread_and_eight_below_2_mib_of_l2(monkeypatch):
     """The wavefront kernel sweeps four steps per team thread together; where a core's L2
     is below 2 MiB (or not known: 1 MiB assumed), at least eight; WAVE_DEPTH overrides
