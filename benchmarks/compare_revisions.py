@@ -1,4 +1,4 @@
-"""Two revisions of the package timed against each other, alternately, in one session: the
+"""Two revisions of the package timed against each other, alternately, in one sitting: the
 ratio is what an optimisation gained (this host's speed drifts by tens of per cent within
 minutes, so only interleaved timings compare).
 
