@@ -4,7 +4,9 @@ The layer is put at a strain where beams are breaking (a sudden strain of 0.8 ep
 then ``--warmup`` steps), then ``--steps`` steps of the full step (predict, beam forces,
 contacts, gather with substrate and damping, integrate, break) are timed. With
 ``--baseline`` the plain vectorized numpy implementation of the same step (the test
-suite's reference, ``tests/reference.py``) is timed on the same layer and the ratio printed.
+suite's reference, ``tests/reference.py``) is timed on the same layer and the ratio printed,
+and a lean vectorized numpy rotational-bond step: the same step without contacts (whose
+exact pairs the reference computes in a Python loop), ``reference.BondStep``, on one core.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                         "parallel: one launch per kernel per step (Engine.step); auto: team on the CPU")
     p.add_argument("--strain-ratio", type=float, default=0.8,
                    help="imposed strain in units of eps_th (0.8: breaking active; 0.3: elastic, no breaks)")
-    p.add_argument("--baseline", action="store_true", help="also time the numpy reference step")
+    p.add_argument("--baseline", action="store_true", help="also time the numpy reference step, and a lean numpy bond step without contacts")
     p.add_argument("--json", metavar="FILE", help="write the result as JSON")
 
 
@@ -109,6 +111,12 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
         out["numpy_steps_per_s"] = 1.0 / sec
         out["numpy_beam_steps_per_s"] = b0 / sec
         out["ratio_vs_numpy"] = out["beam_steps_per_s"] / out["numpy_beam_steps_per_s"]
+        # a lean vectorized numpy rotational-bond step (the same step without contacts,
+        # whose exact pairs the reference computes in a Python loop) on one core
+        sec = ref.bonds_benchmark_step(lat0, params[0], q[:lat0.n_polygons], intact[:b0], eps, 10 * n_ref)
+        out["numpy_bonds_steps_per_s"] = 1.0 / sec
+        out["numpy_bonds_beam_steps_per_s"] = b0 / sec
+        out["ratio_vs_numpy_bonds"] = out["beam_steps_per_s"] / out["numpy_bonds_beam_steps_per_s"]
     return out
 
 
@@ -152,7 +160,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             f"{res['cores_used']:.2f} cores used)")
     if "ratio_vs_numpy" in res:
         line += (f"; numpy reference {res['numpy_beam_steps_per_s'] / 1e6:.2f} M beam-steps/s, "
-                 f"ratio {res['ratio_vs_numpy']:.1f}x")
+                 f"ratio {res['ratio_vs_numpy']:.1f}x; lean numpy bond step without contacts "
+                 f"{res['numpy_bonds_beam_steps_per_s'] / 1e6:.2f} M, ratio {res['ratio_vs_numpy_bonds']:.1f}x")
     print(line)
     print(f"on {describe_machine(res)}")
     if args.json:

@@ -544,3 +544,88 @@ def benchmark_step(lat, params, q0, intact, eps, n_steps: int) -> float:
         crit = criterion(layer, r[0], eps, params.tension_only)
         intact &= ~(crit >= 1.0)
     return (time.perf_counter() - t0) / n_steps
+
+
+# ======================================================= a lean numpy rotational-bond step
+class BondStep:
+    """The time step of :func:`benchmark_step` without contacts, written as lean vectorized
+    numpy: each beam's kinematics once per state (one ``arctan2`` of the chord against its
+    rest direction, no transverse term, which is zero in the chord frame), the forces
+    gathered per polygon with ``np.bincount``, the Gear predictor as one product with the
+    Pascal matrix. A plain vectorized rotational-bond step: the baseline a
+    general-purpose numpy code gives, for ``taichi-shrink bench --baseline``; tested
+    against :func:`polygon_forces` (contacts off), the Gear corrector and
+    :func:`criterion` step by step.
+
+    State: ``r`` (6, N, 3) scaled Gear derivatives (r[k] = dt^k q^(k) / k!), ``intact`` (B,).
+    """
+
+    PASCAL = np.array([[math.comb(j, i) for j in range(6)] for i in range(6)], float)
+
+    def __init__(self, lat, params, q0, intact):
+        layer = RefLayer.from_lattice(lat, params)
+        self.n, self.dt = layer.n, params.dt
+        self.bi, self.bj = layer.bi, layer.bj
+        self.d0x, self.d0y = layer.d0[:, 0].copy(), layer.d0[:, 1].copy()
+        self.l0, self.Db, self.beta, self.dd = layer.l0, layer.Db, layer.beta, layer.d
+        self.inv_eth2, self.inv_tth = 1.0 / layer.eps_th ** 2, 1.0 / layer.theta_th
+        self.tension_only = params.tension_only
+        self.Ds = layer.Ds
+        self.damp = np.stack([layer.gamma * layer.mass] * 2 + [layer.gamma * layer.J], axis=1)
+        self.kick = np.stack([1 / layer.mass] * 2 + [1 / layer.J], axis=1) * (self.dt * self.dt / 2)
+        self.free = layer.free[:, None].astype(float)
+        self.gear = np.array(GEAR_C)[:, None, None]
+        self.r = np.zeros((6, self.n, 3))
+        self.r[0] = q0
+        self.intact = np.asarray(intact, bool).copy()
+
+    def _kinematics(self, q, eps):
+        dx = self.d0x + q[self.bj, 0] - q[self.bi, 0]
+        dy = self.d0y + q[self.bj, 1] - q[self.bi, 1]
+        ell = np.sqrt(dx * dx + dy * dy)
+        alpha = np.arctan2(self.d0x * dy - self.d0y * dx, self.d0x * dx + self.d0y * dy)
+        return dx, dy, ell, self.l0 * (1.0 - eps), q[self.bi, 2] - alpha, q[self.bj, 2] - alpha
+
+    def forces(self, q, v, eps):
+        """(N, 3) force and torque on every polygon at state q, velocity v [per second]."""
+        dx, dy, ell, l, ti, tj = self._kinematics(q, eps)
+        on = self.intact.astype(float)
+        fn = self.Db * (ell - l) * on / ell              # F_n / ell: times d gives F_n n
+        ft = -0.5 * self.beta * l * (ti + tj) * on / ell  # F_t / ell: times z x d gives F_t t
+        fx, fy = fn * dx - ft * dy, fn * dy + ft * dx
+        hl = 0.5 * self.beta * l * l
+        dl = self.dd * l * l
+        mi, mj = (-hl * tj + dl * (tj - ti)) * on, (-hl * ti + dl * (ti - tj)) * on
+        n = self.n
+        F = np.empty((n, 3))
+        F[:, 0] = np.bincount(self.bi, fx, n) - np.bincount(self.bj, fx, n)
+        F[:, 1] = np.bincount(self.bi, fy, n) - np.bincount(self.bj, fy, n)
+        F[:, 2] = np.bincount(self.bi, mi, n) + np.bincount(self.bj, mj, n)
+        F[:, :2] -= self.Ds * q[:, :2]
+        F -= self.damp * v
+        return F
+
+    def step(self, eps):
+        p = np.tensordot(self.PASCAL, self.r, 1)         # the Gear predictor
+        F = self.forces(p[0], p[1] / self.dt, eps)
+        corr = (F * self.kick - p[2]) * self.free
+        self.r = p + self.gear * corr
+        _, _, ell, l, ti, tj = self._kinematics(self.r[0], eps)
+        e = (ell - l) / l
+        if self.tension_only:
+            e = np.maximum(e, 0.0)
+        crit = e * e * self.inv_eth2 + np.maximum(np.abs(ti), np.abs(tj)) * self.inv_tth
+        self.intact &= ~(crit >= 1.0)
+
+
+def bonds_benchmark_step(lat, params, q0, intact, eps, n_steps: int) -> float:
+    """Seconds per time step of :class:`BondStep` (the full step without contacts) on the
+    state ``q0`` (N, 3) with beam flags ``intact``, at constant strain ``eps``."""
+    import time
+
+    s = BondStep(lat, params, q0, intact)
+    s.step(eps)                                          # first calls
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        s.step(eps)
+    return (time.perf_counter() - t0) / n_steps

@@ -116,10 +116,13 @@ def test_bench_writes_its_throughput_and_the_numpy_ratio(ti_f64, tmp_path, capsy
     assert res["beam_steps_per_s"] == pytest.approx(res["steps_per_s"] * res["beams"])
     assert 0 < res["broken_beams"] < res["beams"]                 # breaking active
     assert res["ratio_vs_numpy"] == pytest.approx(res["beam_steps_per_s"] / res["numpy_beam_steps_per_s"])
+    assert res["ratio_vs_numpy_bonds"] == pytest.approx(res["beam_steps_per_s"] / res["numpy_bonds_beam_steps_per_s"])
+    assert res["numpy_bonds_steps_per_s"] * res["beams"] == pytest.approx(res["numpy_bonds_beam_steps_per_s"])
     assert 0 < res["cores_used"] <= THREADS + 0.5
     assert res["cpu"] and res["cores"] >= 1 and all(c["size_kib"] > 0 for c in res["caches"])
     printed = capsys.readouterr().out
     assert "M beam-steps/s" in printed and "cores used" in printed and "ratio" in printed
+    assert "lean numpy bond step" in printed
     assert f"on {res['cpu']}, {res['cores']} core" in printed
     assert main(["bench", "--L", "2"]) == 2
     assert "'--L' = 2" in capsys.readouterr().err

@@ -882,3 +882,34 @@ def test_the_contact_bound_holds_where_a_vertex_other_than_the_edge_ends_leads(t
                 ends_only = max(sign * phi * t[0], sign * phi * t[1]) + arm * phi * phi * (0.5 + abs(phi) / 6)
                 ends_bound_short[side] += lead > ends_only + 1e-12
     assert ends_bound_short[side_needed] > 0, ends_bound_short
+
+
+def test_the_benchmarks_lean_numpy_bond_step_is_the_reference_step_without_contacts():
+    """`taichi-shrink bench --baseline`'s lean numpy rotational-bond step (reference.BondStep:
+    bincount gathers, one arctan2 per beam, the Gear predictor as a matrix product) follows
+    the reference's own composition step by step: polygon_forces without contacts, the Gear
+    corrector of benchmark_step, the breaking rule; same states to 1e-12 relative, the same
+    beams broken, on a perturbed L = 10 layer loaded near its breaking strain."""
+    p = Params(L=10, seed=3)
+    lat = build_lattice(p)
+    layer = ref.RefLayer.from_lattice(lat, p)
+    q0 = np.random.default_rng(5).uniform(-2e-3, 2e-3, (layer.n, 3)) * layer.free[:, None]
+    eps = 0.9 * p.eps_th
+    intact = np.ones(layer.nb, bool)
+    lean = ref.BondStep(lat, p, q0, intact)
+    r = [q0.copy()] + [np.zeros_like(q0) for _ in range(5)]
+    inv_m = np.stack([1 / layer.mass, 1 / layer.mass, 1 / layer.J], axis=1)
+    free = layer.free[:, None]
+    for _ in range(40):
+        r0, r1, r2, r3, r4, r5 = r
+        pr = [r0 + r1 + r2 + r3 + r4 + r5, r1 + 2 * r2 + 3 * r3 + 4 * r4 + 5 * r5,
+              r2 + 3 * r3 + 6 * r4 + 10 * r5, r3 + 4 * r4 + 10 * r5, r4 + 5 * r5, r5]
+        F = ref.polygon_forces(layer, pr[0], pr[1] / p.dt, eps, intact, contacts=False)
+        corr = F * inv_m * (p.dt * p.dt / 2) - pr[2]
+        r = [np.where(free, pk + c * corr, rk) for pk, c, rk in zip(pr, ref.GEAR_C, r)]
+        intact &= ~(ref.criterion(layer, r[0], eps, p.tension_only) >= 1.0)
+        lean.step(eps)
+        np.testing.assert_array_equal(lean.intact, intact)
+        for k in range(6):
+            np.testing.assert_allclose(lean.r[k], r[k], rtol=1e-12, atol=1e-12 * np.abs(r[k]).max())
+    assert 0 < (~intact).sum() < layer.nb                       # breaking active, not all at once
