@@ -55,25 +55,25 @@ def variants(writer, h: int, w: int, frames: list[np.ndarray], rounds: int) -> i
     n = len(frames)
     with tempfile.TemporaryDirectory() as tmp:
         base = writer.ffmpeg_command(h, w, Path(tmp) / "writer.mp4", "yuv420p")
-        head = base[:base.index("-an") + 1]                # the input side: raw yuv420p on a pipe
+        cut = base.index("-an") + 1
+        head, codec = base[:cut], base[cut:-3]             # raw yuv420p on a pipe; the writer's encoder
 
-        def out(name: str, *codec: str) -> list[str]:
-            return head + list(codec) + ["-f", "mp4", str(Path(tmp) / f"{name}.mp4")]
+        def out(name: str, *codec: str) -> tuple[list[str], Path]:
+            path = Path(tmp) / f"{name}.mp4"
+            return head + list(codec) + ["-f", "mp4", str(path)], path
 
         cases = {
-            "writer": (base, frames, Path(tmp) / "writer.mp4"),
-            "writer, one frame repeated": (out("repeated", *base[base.index("-an") + 1:-3]), [frames[n // 2]] * n,
-                                           Path(tmp) / "repeated.mp4"),
-            "x264 ultrafast, QP 30": (out("qp30", "-c:v", "libx264", "-preset", "ultrafast", "-qp", "30",
-                                          "-threads", "1"), frames, Path(tmp) / "qp30.mp4"),
-            "OpenH264, 8 Mb/s": (out("openh264", "-c:v", "libopenh264", "-b:v", "8M", "-threads", "1"), frames,
-                                 Path(tmp) / "openh264.mp4"),
-            "read only (rawvideo to null)": (head + ["-c:v", "rawvideo", "-f", "null", "-"], frames, None),
+            "writer": (*out("writer", *codec), frames),
+            "writer, one frame repeated": (*out("repeated", *codec), [frames[n // 2]] * n),
+            "x264 ultrafast, QP 30": (*out("qp30", "-c:v", "libx264", "-preset", "ultrafast", "-qp", "30",
+                                           "-threads", "1"), frames),
+            "OpenH264, 8 Mb/s": (*out("openh264", "-c:v", "libopenh264", "-b:v", "8M", "-threads", "1"), frames),
+            "read only (rawvideo to null)": (head + ["-c:v", "rawvideo", "-f", "null", "-"], None, frames),
         }
         times: dict[str, list[float]] = {k: [] for k in cases}
         sizes: dict[str, float] = {}
         for r in range(rounds):
-            for name, (cmd, fr, made) in cases.items():
+            for name, (cmd, made, fr) in cases.items():
                 try:
                     cpu, _ = encode(cmd, fr)
                 except RuntimeError:

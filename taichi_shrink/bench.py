@@ -107,16 +107,15 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
         n_ref = max(3, min(50, steps // 20))
         lat0 = sim.lattices[0]
         b0 = lat0.n_beams
-        sec = ref.benchmark_step(lat0, params[0], q[:lat0.n_polygons], intact[:b0], eps, n_ref)
-        out["numpy_steps_per_s"] = 1.0 / sec
-        out["numpy_beam_steps_per_s"] = b0 / sec
-        out["ratio_vs_numpy"] = out["beam_steps_per_s"] / out["numpy_beam_steps_per_s"]
-        # a lean vectorized numpy rotational-bond step (the same step without contacts,
-        # whose exact pairs the reference computes in a Python loop) on one core
-        sec = ref.bonds_benchmark_step(lat0, params[0], q[:lat0.n_polygons], intact[:b0], eps, 10 * n_ref)
-        out["numpy_bonds_steps_per_s"] = 1.0 / sec
-        out["numpy_bonds_beam_steps_per_s"] = b0 / sec
-        out["ratio_vs_numpy_bonds"] = out["beam_steps_per_s"] / out["numpy_bonds_beam_steps_per_s"]
+        # the reference's full step, and a lean vectorized numpy rotational-bond step (the
+        # same step without contacts, whose exact pairs the reference computes in a Python
+        # loop), on one core
+        for key, timed, n in (("numpy", ref.benchmark_step, n_ref),
+                              ("numpy_bonds", ref.bonds_benchmark_step, 10 * n_ref)):
+            sec = timed(lat0, params[0], q[:lat0.n_polygons], intact[:b0], eps, n)
+            out[f"{key}_steps_per_s"] = 1.0 / sec
+            out[f"{key}_beam_steps_per_s"] = b0 / sec
+            out[f"ratio_vs_{key}"] = out["beam_steps_per_s"] / out[f"{key}_beam_steps_per_s"]
     return out
 
 

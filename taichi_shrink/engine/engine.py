@@ -91,6 +91,12 @@ TEAM_WATCH_LAUNCH = 0.1
 TEAM_SHARE = 0.75
 
 
+def _l2() -> int:
+    """A core's L2 cache [bytes]: :func:`~taichi_shrink.runtime.l2_bytes`, else WAVE_L2_DEFAULT."""
+    from ..runtime import l2_bytes
+    return l2_bytes() or WAVE_L2_DEFAULT
+
+
 def wave_depth(team: int) -> int:
     """Steps the wavefront kernel of a team of ``team`` threads sweeps through the layer
     together: WAVE_STEPS_PER_THREAD per thread, at least WAVE_SMALL_L2_DEPTH where a core's
@@ -98,9 +104,8 @@ def wave_depth(team: int) -> int:
     WAVE_L2_DEFAULT), or WAVE_DEPTH where it is set. The schedule changes no result."""
     if WAVE_DEPTH is not None:
         return int(WAVE_DEPTH)
-    from ..runtime import l2_bytes
     depth = WAVE_STEPS_PER_THREAD * max(1, int(team))
-    if (l2_bytes() or WAVE_L2_DEFAULT) < WAVE_DEEP_L2:
+    if _l2() < WAVE_DEEP_L2:
         depth = max(depth, WAVE_SMALL_L2_DEPTH)
     return depth
 
@@ -109,8 +114,7 @@ def wave_min_bytes(team: int) -> int:
     """The smallest field size [bytes] of a layer the wavefront kernel runs for with a team
     of ``team`` threads: WAVE_L2_FACTOR times the L2 caches of ``team`` cores
     (:func:`~taichi_shrink.runtime.l2_bytes`, else WAVE_L2_DEFAULT each)."""
-    from ..runtime import l2_bytes
-    return int(WAVE_L2_FACTOR * max(1, int(team)) * (l2_bytes() or WAVE_L2_DEFAULT))
+    return int(WAVE_L2_FACTOR * max(1, int(team)) * _l2())
 
 
 def capacity(n: int) -> int:
