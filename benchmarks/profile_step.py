@@ -22,6 +22,9 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
   a run as wanted (``--delta`` sets its disorder), and the steps timed continue that run.
 - *run overhead*: ``Simulation.run`` of the same layer to ``--until`` against the time
   spent inside ``Engine.advance``: history records, checks, progress, Python.
+- *contacts*: how many broken beams pass the bound that skips the exact overlap
+  (``Engine.gap_reach``), and how many of those overlap and carry a contact force: what
+  a tighter bound could still skip.
 """
 
 from __future__ import annotations
@@ -203,8 +206,10 @@ def main(argv: list[str] | None = None) -> int:
     fresh = loaded(serial=True, team=1).engine
     intact = fresh.beam_intact.to_numpy()[:nb] != 0
     candidates = int(((fresh.contact_reach() >= 0.0) & ~intact).sum())   # pass Engine.may_touch
+    fresh.compute_forces(eps)
+    touching = int((np.any(fresh.beam_end_forces() != 0.0, axis=(1, 2)) & ~intact).sum())
     out(f"contacts: {candidates} of the {broken} broken beams pass the bound to the exact overlap "
-        f"(Engine.gap_reach) in the profiled state")
+        f"(Engine.gap_reach) in the profiled state, and {touching} of those overlap (a contact force)")
     from taichi_shrink.bench import describe_machine, machine_info
     out(f"on {describe_machine(machine_info())}")
     if args.out:
