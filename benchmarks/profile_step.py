@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     # counted last, on a freshly loaded copy (the timings above moved the layer; a kernel
     # launched before them slowed the serial launches)
     fresh = loaded(serial=True, team=1).engine
-    intact = fresh.beam_intact.to_numpy()[:nb] != 0
+    intact = fresh.beams_in_model_order(fresh.beam_intact.to_numpy()) != 0   # as contact_reach, beam_end_forces
     candidates = int(((fresh.contact_reach() >= 0.0) & ~intact).sum())   # pass Engine.may_touch
     fresh.compute_forces(eps)
     touching = int((np.any(fresh.beam_end_forces() != 0.0, axis=(1, 2)) & ~intact).sum())
