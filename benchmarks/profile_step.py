@@ -24,7 +24,8 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
   spent inside ``Engine.advance``: history records, checks, progress, Python.
 - *contacts*: how many broken beams pass the bound that skips the exact overlap
   (``Engine.gap_reach``), and how many of those overlap and carry a contact force: what
-  a tighter bound could still skip.
+  a tighter bound could still skip; and how many of them the polygons' pieces around
+  the shared edge settle (``Engine.piece_overlap``) without clipping the whole polygons.
 """
 
 from __future__ import annotations
@@ -205,11 +206,15 @@ def main(argv: list[str] | None = None) -> int:
     # launched before them slowed the serial launches)
     fresh = loaded(serial=True, team=1).engine
     intact = fresh.beams_in_model_order(fresh.beam_intact.to_numpy()) != 0   # as contact_reach, beam_end_forces
-    candidates = int(((fresh.contact_reach() >= 0.0) & ~intact).sum())   # pass Engine.may_touch
+    passing = (fresh.contact_reach() >= 0.0) & ~intact                   # pass Engine.may_touch
+    candidates = int(passing.sum())
+    settled = int(((fresh.contact_pieces() == 1) & passing).sum())
     fresh.compute_forces(eps)
     touching = int((np.any(fresh.beam_end_forces() != 0.0, axis=(1, 2)) & ~intact).sum())
     out(f"contacts: {candidates} of the {broken} broken beams pass the bound to the exact overlap "
-        f"(Engine.gap_reach) in the profiled state, and {touching} of those overlap (a contact force)")
+        f"(Engine.gap_reach) in the profiled state, and {touching} of those overlap (a contact force); "
+        f"the pieces around the shared edge settle {settled} of the {candidates} "
+        f"(Engine.piece_overlap), the others clip the whole polygons")
     from taichi_shrink.bench import describe_machine, machine_info
     out(f"on {describe_machine(machine_info())}")
     if args.out:

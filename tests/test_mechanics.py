@@ -795,19 +795,50 @@ def test_no_overlapping_pair_is_skipped_by_the_contact_bound(layer10, turn, shif
     assert overlapping >= 100, overlapping
 
 
+@pytest.mark.parametrize("shift, turn, seed", [(0.04, 0.03, 7), (0.2, 0.05, 5), (0.01, 1.0, 100)])
+def test_a_contact_is_the_same_whether_the_pieces_around_the_edge_settle_it_or_not(layer10, shift,
+                                                                                    turn, seed):
+    """Engine.overlap_force clips only the polygons' pieces around their shared edge
+    (four vertices each) and clips the whole polygons where the pieces' overlap reaches
+    a piece's cut or is empty. On shuffled layers (shifts up to ~0.2, several of the
+    shortest edges; turns up to ~1 rad) all three cases occur (Engine.contact_pieces),
+    pieces never overlap where the polygons do not, and every overlapping pair gets the
+    numpy reference's force (whole polygons, no pieces) to 1e-10 whichever way it went;
+    at turns ~1 rad some polygons overlap away from their pieces altogether."""
+    lat, layer, e = layer10["lat"], layer10["layer"], layer10["engine"]
+    q = shuffled_q(lat, np.random.default_rng(seed), shift, turn)
+    e.reset()
+    e.set_q(q)
+    codes = e.contact_pieces()
+    e.reset()
+    fb = contact_end_forces(e, q)
+    seen = {0: 0, 1: 0, 2: 0}
+    for b in range(lat.n_beams):
+        fr, info = ref.contact_force_pair(layer, q, b, info=True)
+        if codes[b] != 0:
+            assert info["area"] > 0.0, (b, codes[b])
+        if info["area"] > 1e-8 and len(info["crossings"]) == 2:
+            seen[int(codes[b])] += 1
+            assert rel_err(fb[b], fr) <= 1e-10, (b, codes[b], fb[b], fr)
+    assert seen[1] >= 40 and seen[2] >= 10, seen
+    if turn >= 1.0:
+        assert seen[0] >= 5, seen
+
+
 def test_the_shared_edge_of_each_beam_is_found_among_the_polygon_edges(layer10):
-    """Model.beam_edge_j names the edge of polygon j that is the beam's shared Voronoi
-    edge (the contact clips by it first), and every other vertex of i (of j) lies behind
-    (ahead of) that edge along its normal by the stored margin."""
+    """Model.beam_edge_i and beam_edge_j name the edges of polygons i and j that are the
+    beam's shared Voronoi edge (the contact's pieces surround them; j's clips first), and
+    every other vertex of i (of j) lies behind (ahead of) that edge along its normal by
+    the stored margin."""
     lat = layer10["lat"]
     m = assemble([SampleSpec(layer10["p"], lat, np.ones(lat.n_beams), np.ones(lat.n_beams))])
     off = lat.polygon_vert_offset
     for b in range(lat.n_beams):
         i, j = lat.beam_i[b], lat.beam_j[b]
-        V = lat.polygon_verts[off[j]:off[j + 1]]
-        k = m.beam_edge_j[b]
-        ends = {tuple(np.round(V[k], 12)), tuple(np.round(V[(k + 1) % len(V)], 12))}
-        assert ends == {tuple(np.round(x, 12)) for x in lat.beam_edge[b]}, b
+        for poly, k in ((i, m.beam_edge_i[b]), (j, m.beam_edge_j[b])):
+            V = lat.polygon_verts[off[poly]:off[poly + 1]]
+            ends = {tuple(np.round(V[k], 12)), tuple(np.round(V[(k + 1) % len(V)], 12))}
+            assert ends == {tuple(np.round(x, 12)) for x in lat.beam_edge[b]}, (b, poly)
         n = m.beam_gap_axis[b]
         for side, poly, sign in ((0, i, 1.0), (1, j, -1.0)):
             W = lat.polygon_verts[off[poly]:off[poly + 1]]

@@ -38,7 +38,7 @@ from ..runtime import real_dtype
 from .layout import StaggeredFields
 from .model import Model
 from .order import level_order, reach, storage_model
-from .physics import (MAX_VERTS, beam_kinematics, breaking_criterion,
+from .physics import (MAX_VERTS, WINDOW, beam_kinematics, breaking_criterion, clip_overlap,
                       cross2, overlap_polygon, rotate, timoshenko_beam)
 
 __all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth", "wave_min_bytes"]
@@ -215,6 +215,7 @@ class Engine:
         self.beam_gap_axis = field(vec2, Bc)
         self.beam_gap0 = field(real, Bc)
         self.beam_gap_arm = field(vec2, Bc)
+        self.beam_edge_i = field(ti.i32, Bc)
         self.beam_edge_j = field(ti.i32, Bc)
         self.beam_gap_turn = field(ti.types.vector(4, real), Bc)
         self.beam_gap_margin = field(vec2, Bc)
@@ -406,7 +407,8 @@ class Engine:
                      "polygon_beam_offset", "beam_i", "beam_j", "beam_sample",
                      "beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
                      "beam_inv_theta_th", "beam_contact_k", "beam_slot_i", "beam_slot_j",
-                     "beam_gap_axis", "beam_gap0", "beam_gap_arm", "beam_edge_j", "beam_gap_turn", "beam_gap_margin"):
+                     "beam_gap_axis", "beam_gap0", "beam_gap_arm", "beam_edge_i", "beam_edge_j", "beam_gap_turn",
+                     "beam_gap_margin"):
             arr = np.asarray(getattr(m, name))
             if arr.shape[0] == 0:
                 continue
@@ -750,6 +752,30 @@ class Engine:
         return V, nv, c
 
     @ti.func
+    def window_vertices(self, p, e):
+        """The current vertices of polygon p around its edge e (from vertex e to e + 1):
+        vertices e - 1, e, e + 1, e + 2 (4 x 2 matrix, counter-clockwise, fewer if p has
+        fewer), their count, whether the edge from the last back to the first cuts
+        through p (p has more than 4 vertices), and p's centroid."""
+        V = ti.Matrix.zero(float, WINDOW, 2)
+        start = self.polygon_vert_offset[p]
+        nv = self.polygon_vert_offset[p + 1] - start
+        qp = self.q[0][p]
+        c = self.polygon_r0[p] + ti.Vector([qp[0], qp[1]])
+        w = ti.min(nv, WINDOW)
+        k = e - 1
+        if k < 0:
+            k += nv
+        for t in range(w):
+            v = c + rotate(self.polygon_vert_rel[start + k], qp[2])
+            V[t, 0] = v[0]
+            V[t, 1] = v[1]
+            k += 1
+            if k == nv:
+                k = 0
+        return V, w, ti.cast(nv > WINDOW, ti.i32), c
+
+    @ti.func
     def may_touch(self, b):
         """False when polygons i and j are surely apart (see :meth:`gap_reach`): skips the
         exact overlap for open cracks."""
@@ -793,15 +819,47 @@ class Engine:
             self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
-    def overlap_force(self, b):
-        """F = Y A_ov / L_ij, normal to the contact line, applied at its middle."""
+    def piece_overlap(self, b):
+        """The overlap of polygons i and j's pieces around their shared edge (four
+        vertices each: :meth:`window_vertices`), P's clipped by Q's edges from the shared
+        edge on (for an open crack the first clip empties it): :func:`clip_overlap`'s
+        (area, centroid, count, p1, p2, cut), the centroids of i and j, and the ends of
+        the shared edge on j (from j's vertex ``beam_edge_j`` to the next)."""
         i, j = self.beam_i[b], self.beam_j[b]
-        P, n_p, c_i = self.polygon_vertices(i)
-        Q, n_q, c_j = self.polygon_vertices(j)
+        P, n_p, cut_p, c_i = self.window_vertices(i, self.beam_edge_i[b])
+        Q, n_q, cut_q, c_j = self.window_vertices(j, self.beam_edge_j[b])
+        q_cut = -1                                       # Q's piece's edge through Q
+        if cut_q:
+            q_cut = WINDOW - 1
+        area, centroid, count, p1, p2, cut = clip_overlap(P, n_p, Q, n_q, 1, cut_p, q_cut, 2 * WINDOW)
+        a = ti.Vector([Q[1, 0], Q[1, 1]])
+        e = ti.Vector([Q[2, 0], Q[2, 1]])
+        return area, centroid, count, p1, p2, cut, c_i, c_j, a, e
+
+    @ti.func
+    def overlap_force(self, b):
+        """F = Y A_ov / L_ij, normal to the contact line, applied at its middle.
+
+        Displacements are small beside a polygon, so two neighbours overlap in a thin
+        sliver along their shared edge: the overlap of the polygons' pieces around that
+        edge is theirs unless it reaches a piece's cut or is empty (:meth:`piece_overlap`).
+        Then the polygons are apart if all of i lies outside j's shared edge (an open
+        crack: the whole clip's first edge would empty i), and else clipped whole."""
+        i, j = self.beam_i[b], self.beam_j[b]
         f_i = ti.Vector([0.0, 0.0, 0.0])
         f_j = ti.Vector([0.0, 0.0, 0.0])
-        # P clipped by Q's shared edge first: for an open crack that empties it at once
-        area, centroid, count, p1, p2 = overlap_polygon(P, n_p, Q, n_q, self.beam_edge_j[b])
+        area, centroid, count, p1, p2, cut, c_i, c_j, a, e = self.piece_overlap(b)
+        if cut or area == 0.0:
+            area = 0.0
+            P, n_p, _ = self.polygon_vertices(i)
+            apart = True
+            for k in range(n_p):
+                if cross2(e - a, ti.Vector([P[k, 0], P[k, 1]]) - a) >= 0.0:
+                    apart = False
+                    break
+            if not apart:
+                Q, n_q, _ = self.polygon_vertices(j)
+                area, centroid, count, p1, p2 = overlap_polygon(P, n_p, Q, n_q, self.beam_edge_j[b])
         if area > 0.0:
             normal = ti.Vector([0.0, 0.0])
             point = centroid
@@ -1012,6 +1070,26 @@ class Engine:
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
             out[b] = ti.cast(self.gap_reach(b), ti.f64)
+
+    def contact_pieces(self) -> np.ndarray:
+        """(B,) i32: what the pieces of each beam's two polygons around their shared edge
+        (:meth:`piece_overlap`) give at the current positions, whatever the beam's state:
+        0 no overlap, 1 an overlap that is the polygons' (the contact needs no more), 2
+        an overlap that reaches a piece's cut (the contact clips the whole polygons)."""
+        out = np.zeros(self.model.n_beams, np.int32)
+        if self.model.n_beams:
+            self._contact_pieces(out)
+        return self.beams_in_model_order(out)
+
+    @ti.kernel
+    def _contact_pieces(self, out: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        ti.loop_config(serialize=self.serial)
+        for b in range(self.size[1]):
+            area, centroid, count, p1, p2, cut, c_i, c_j, a, e = self.piece_overlap(b)
+            code = 0
+            if area > 0.0:
+                code = 1 + cut
+            out[b] = code
 
     def beam_end_forces(self) -> np.ndarray:
         """(B, 2, 3) force/torque of each beam (or contact) on its ends i and j."""

@@ -69,6 +69,7 @@ class Model:
     beam_gap_axis: np.ndarray    #: (B, 2) unit normal of the initial shared edge, from i to j
     beam_gap0: np.ndarray        #: (B,) max_i(v . axis) - min_j(v . axis) at rest [cm] (0: touching)
     beam_gap_arm: np.ndarray     #: (B, 2) largest vertex distance from the centroid of i, of j [cm]
+    beam_edge_i: np.ndarray      #: (B,) i32, k such that i's edge from vertex k to k+1 is the shared edge
     beam_edge_j: np.ndarray      #: (B,) i32, k such that j's edge from vertex k to k+1 is the shared edge
     beam_gap_turn: np.ndarray    #: (B, 4) (z x v) . axis of the shared edge's ends v about i (2), about j (2) [cm]
     beam_gap_margin: np.ndarray  #: (B, 2) how far i's other vertices stay behind the edge along axis, j's ahead [cm]
@@ -190,11 +191,11 @@ def assemble(samples: list[SampleSpec]) -> Model:
             margin.append(np.maximum(lead - rest.max(axis=1), 0.0))
             end_vertex.append(at_end)
         put("beam_gap_margin", np.stack(margin, axis=1))
-        # the shared edge among j's edges: the one from an end of it to the other
+        # the shared edge among i's and among j's edges: the one from an end of it to the other
         k = np.arange(MAX_VERTS)
-        nxt = np.where(k[None, :] + 1 < nv[bj_][:, None], k[None, :] + 1, 0)
-        at_j = end_vertex[1]
-        put("beam_edge_j", np.argmax(at_j & at_j[np.arange(b)[:, None], nxt], axis=1).astype(np.int32))
+        for name, side, at_end in (("beam_edge_i", bi_, end_vertex[0]), ("beam_edge_j", bj_, end_vertex[1])):
+            nxt = np.where(k[None, :] + 1 < nv[side][:, None], k[None, :] + 1, 0)
+            put(name, np.argmax(at_end & at_end[np.arange(b)[:, None], nxt], axis=1).astype(np.int32))
         n_off.append(base + n)
         b_off.append(b_off[-1] + b)
 
@@ -223,6 +224,6 @@ def assemble(samples: list[SampleSpec]) -> Model:
         beam_d=cat["beam_d"], beam_inv_eps_th2=cat["beam_inv_eps_th2"],
         beam_inv_theta_th=cat["beam_inv_theta_th"], beam_contact_k=cat["beam_contact_k"],
         beam_gap_axis=cat["beam_gap_axis"], beam_gap0=cat["beam_gap0"], beam_gap_arm=cat["beam_gap_arm"],
-        beam_edge_j=cat["beam_edge_j"], beam_gap_turn=cat["beam_gap_turn"],
+        beam_edge_i=cat["beam_edge_i"], beam_edge_j=cat["beam_edge_j"], beam_gap_turn=cat["beam_gap_turn"],
         beam_gap_margin=cat["beam_gap_margin"],
         polygon_offset=np.array(n_off), beam_offset=np.array(b_off))

@@ -106,7 +106,7 @@ def storage_model(model: Model, order: np.ndarray) -> tuple[Model, np.ndarray]:
     per_beam = {name: np.asarray(getattr(model, name))[beams] for name in (
         "beam_sample", "beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
         "beam_inv_theta_th", "beam_contact_k", "beam_gap_axis", "beam_gap0", "beam_gap_arm",
-        "beam_edge_j", "beam_gap_turn", "beam_gap_margin")}
+        "beam_edge_i", "beam_edge_j", "beam_gap_turn", "beam_gap_margin")}
     stored = dataclasses.replace(
         model, **polygons, **per_beam,
         polygon_vert_offset=v_off, polygon_vert_rel=np.asarray(model.polygon_vert_rel)[v_src],

@@ -11,6 +11,7 @@ import taichi as ti
 
 MAX_VERTS = 16          #: most vertices of one polygon (Voronoi cells here have <= 12)
 MAX_CLIP = 2 * MAX_VERTS  #: most vertices of the intersection of two polygons
+WINDOW = 4              #: vertices of a polygon's piece around an edge: the edge's ends and theirs
 
 
 @ti.func
@@ -111,16 +112,35 @@ def overlap_polygon(P, n_p, Q, n_q, e0):
     Returns (area [cm^2], centroid [cm], count, p1, p2): the intersection's area (0 if
     disjoint) and centroid, and its ``count`` vertices where the boundary of P meets the
     boundary of Q, the first one p1 and p2 the one farthest from it.
+    """
+    area, centroid, count, p1, p2, cut = clip_overlap(P, n_p, Q, n_q, e0, 0, -1, MAX_CLIP)
+    return area, centroid, count, p1, p2
+
+
+@ti.func
+def clip_overlap(P, n_p, Q, n_q, e0, p_cut, q_cut, cap: ti.template()):
+    """:func:`overlap_polygon` of two convex pieces P, Q of the polygons, and whether the
+    intersection is the whole polygons' (MODEL §3).
+
+    P's edge from its last vertex to vertex 0 is a cut through its polygon when
+    ``p_cut`` is 1 (its boundary when 0), Q's edge ``q_cut`` is one through Q's polygon
+    (-1: none); ``cap`` (a compile-time int) bounds the intersection's vertex count. The
+    pieces' intersection is the polygons' intersection when it is not empty and none of
+    its edges lies on a cut: a convex set inside both polygons whose whole boundary lies
+    on their boundaries is their intersection. Returns (area, centroid, count, p1, p2,
+    cut), ``cut`` 1 when that does not hold (an edge on a cut, or nothing left).
 
     Every vertex of the clipped polygon carries where the edge arriving at it lies: on
-    P's boundary (-1) or on the line of Q's edge e (e). A vertex whose arriving and
-    leaving edges lie one on P and one on Q is a crossing of the two boundaries. A
-    clipping edge with every vertex on its inner side leaves the polygon as it is and is
-    skipped. The clipped polygon lives in one half of a two-part buffer and each clip
-    writes the other half.
+    P's boundary (-1), on P's cut (-2) or on the line of Q's edge e (e). A vertex whose
+    arriving and leaving edges lie one on P and one on Q is a crossing of the two
+    boundaries. A clipping edge with every vertex on its inner side leaves the polygon
+    as it is and is skipped. The clipped polygon lives in one half of a two-part buffer
+    and each clip writes the other half.
     """
-    buf = ti.Matrix.zero(float, 2 * MAX_CLIP, 2)
-    lab = ti.Vector([-1] * (2 * MAX_CLIP))
+    buf = ti.Matrix.zero(float, 2 * cap, 2)
+    lab = ti.Vector([-1] * (2 * cap))
+    if p_cut:
+        lab[0] = -2
     for k in range(n_p):
         buf[k, 0] = P[k, 0]
         buf[k, 1] = P[k, 1]
@@ -143,7 +163,7 @@ def overlap_polygon(P, n_p, Q, n_q, e0):
                     inside = False
                     break
             if not inside:
-                dst = MAX_CLIP - src
+                dst = cap - src
                 mo = 0
                 prev = ti.Vector([buf[src + m - 1, 0], buf[src + m - 1, 1]])
                 pin = cross2(ab, prev - a) >= 0.0
@@ -151,18 +171,18 @@ def overlap_polygon(P, n_p, Q, n_q, e0):
                     cur = ti.Vector([buf[src + i, 0], buf[src + i, 1]])
                     cin = cross2(ab, cur - a) >= 0.0
                     if cin:
-                        if not pin and mo < MAX_CLIP:      # entering: along the clip line
+                        if not pin and mo < cap:      # entering: along the clip line
                             x = _segment_cut(prev, cur, a, b)
                             buf[dst + mo, 0] = x[0]
                             buf[dst + mo, 1] = x[1]
                             lab[dst + mo] = e
                             mo += 1
-                        if mo < MAX_CLIP:
+                        if mo < cap:
                             buf[dst + mo, 0] = cur[0]
                             buf[dst + mo, 1] = cur[1]
                             lab[dst + mo] = lab[src + i]
                             mo += 1
-                    elif pin and mo < MAX_CLIP:            # leaving: along prev -> cur
+                    elif pin and mo < cap:            # leaving: along prev -> cur
                         x = _segment_cut(prev, cur, a, b)
                         buf[dst + mo, 0] = x[0]
                         buf[dst + mo, 1] = x[1]
@@ -176,11 +196,13 @@ def overlap_polygon(P, n_p, Q, n_q, e0):
     cx = 0.0
     cy = 0.0
     count = 0
+    cut = 1
     p1 = ti.Vector([0.0, 0.0])
     p2 = ti.Vector([0.0, 0.0])
     if m >= 3:
         ox, oy = buf[src, 0], buf[src, 1]
         best = -1.0
+        cut = 0
         for k in range(m):
             k1 = k + 1
             if k1 == m:
@@ -191,6 +213,8 @@ def overlap_polygon(P, n_p, Q, n_q, e0):
             area += c
             cx += (x0 + x1) * c
             cy += (y0 + y1) * c
+            if lab[src + k] == -2 or lab[src + k] == q_cut:
+                cut = 1
             if (lab[src + k] < 0) != (lab[src + k1] < 0):      # P's boundary meets Q's at k
                 x = ti.Vector([buf[src + k, 0], buf[src + k, 1]])
                 if count == 0:
@@ -207,4 +231,4 @@ def overlap_polygon(P, n_p, Q, n_q, e0):
             cy = cy / (6.0 * area) + oy
         else:
             area = 0.0
-    return area, ti.Vector([cx, cy]), count, p1, p2
+    return area, ti.Vector([cx, cy]), count, p1, p2, cut
