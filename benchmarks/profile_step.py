@@ -15,7 +15,9 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
   as the later ones: an empty launch once measured 97 µs, then 12–15).
 - *team kernel*: ``Engine.advance`` over ``--steps`` steps in one launch, with 1 and
   with 2 threads: the step as it runs (breaking checks merged into the beam pass; the
-  wavefront kernel for layers that run it, ``Engine.wave_plan``).
+  wavefront kernel for layers that run it, ``Engine.wave_plan``). The one-thread rows
+  are timed in a child process whose Taichi runtime has one thread, as a sweep worker's
+  has (a team of one in a runtime of two threads stepped far slower: OPTIMISATION.md 77).
 - *contacts off*: the team kernel on the same layer built with ``contacts=False``
   (the difference to the rows above is the contacts' share; the cracks differ slightly).
 - ``--late STRAIN``: the layer is instead loaded by a real run to that strain, as late in
@@ -31,7 +33,11 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -68,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
                          "the sudden load: the contact-heavy late stage of a run")
     ap.add_argument("--delta", type=float, default=0.0, help="strength disorder of the layer")
     ap.add_argument("--out", help="also write the table (markdown) here")
+    ap.add_argument("--one-thread", metavar="STATE", help=argparse.SUPPRESS)   # the child's part
+    ap.add_argument("--no-contacts", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
     import taichi as ti
@@ -76,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     from taichi_shrink.params import Params
     from taichi_shrink.simulation import Simulation
 
-    taichi_shrink.init(threads=2)
+    taichi_shrink.init(threads=1 if args.one_thread else 2)
     p = Params(L=args.L, seed=0, delta=args.delta)
     eps = 0.8 * p.eps_th
     per_step = p.strain_rate * p.dt
@@ -84,7 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     # the evolving state of the late layer, copied into every simulation made below
     state_fields = ("q_corrected", "beam_intact", "beam_broken_at", "beam_broken_step", "sample_broken")
     late_state = None
-    if args.late is not None:
+    if args.one_thread and args.late is not None:
+        with np.load(args.one_thread) as d:
+            late_state = {"n": int(d["n"]), "q": [d[f"q{k}"] for k in range(int(d["order"]))]}
+            late_state.update({name: d[name] for name in state_fields})
+            eps = float(d["eps"])
+    elif args.late is not None:
         run = Simulation([Params(L=args.L, seed=0, delta=args.delta, until=args.late)])
         run.run()
         late_state = {"n": run.n, "q": [f.to_numpy() for f in run.engine.q]}
@@ -119,6 +132,40 @@ def main(argv: list[str] | None = None) -> int:
     def out(s: str = "") -> None:
         print(s, flush=True)
         lines.append(s)
+
+    def team_step(team: int, params=None) -> float:
+        """Seconds per step of the team kernel, ``args.steps`` steps per launch."""
+        s2 = loaded(serial=True, team=team, params=params)
+        k = [s2.n_loaded]
+
+        def chunk():
+            advance(s2, k[0], args.steps)
+            k[0] += args.steps
+        return _time(chunk, 3) / args.steps
+
+    p_free = Params(L=args.L, seed=0, delta=args.delta, contacts=False)
+    if args.one_thread:
+        print(json.dumps({"seconds_per_step": team_step(1, p_free if args.no_contacts else None)}))
+        return 0
+
+    def team_step_one_thread(contacts: bool) -> float:
+        """team_step(1) in a child process whose Taichi runtime has one thread."""
+        with tempfile.TemporaryDirectory() as tmp:
+            state = os.path.join(tmp, "state.npz")
+            if late_state is not None:
+                np.savez(state, n=late_state["n"], order=len(late_state["q"]), eps=eps,
+                         **{f"q{k}": a for k, a in enumerate(late_state["q"])},
+                         **{name: late_state[name] for name in state_fields})
+            else:
+                np.savez(state, n=0)
+            cmd = [sys.executable, os.path.abspath(__file__), "--L", str(args.L), "--steps", str(args.steps),
+                   "--warmup", str(args.warmup), "--delta", repr(args.delta), "--one-thread", state]
+            if args.late is not None:
+                cmd += ["--late", repr(args.late)]
+            if not contacts:
+                cmd.append("--no-contacts")
+            done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        return json.loads(done.stdout.strip().splitlines()[-1])["seconds_per_step"]
 
     sim = loaded(serial=True, team=1)
     e = sim.engine
@@ -162,21 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     out("|---|---:|---:|")
     out(f"| `Engine.step`: the six kernels, one launch each (serial loops) | "
         f"{(total + 6 * launch) * 1e6:.1f} | {nb / (total + 6 * launch) / 1e6:.1f} |")
-    def team_step(team: int, params=None) -> float:
-        """Seconds per step of the team kernel, ``args.steps`` steps per launch."""
-        s2 = loaded(serial=True, team=team, params=params)
-        k = [s2.n_loaded]
-
-        def chunk():
-            advance(s2, k[0], args.steps)
-            k[0] += args.steps
-        return _time(chunk, 3) / args.steps
-
     # the contacts' share of the team step: the same layer without contact forces
-    p_free = Params(L=args.L, seed=0, delta=args.delta, contacts=False)
     for params, what in ((None, f"({args.steps} steps per launch)"), (p_free, "contacts off")):
         for team in (1, 2):
-            t = team_step(team, params)
+            t = team_step(team, params) if team > 1 else team_step_one_thread(params is None)
             kernel = "wavefront kernel" if sim.engine.wave else "team kernel"
             label = f"{kernel}, {team} thread{'s' if team > 1 else ''}"
             out(f"| {label}{',' if params is not None else ''} {what} | {t * 1e6:.1f} | {nb / t / 1e6:.1f} |")
