@@ -74,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
                          "the sudden load: the contact-heavy late stage of a run")
     ap.add_argument("--delta", type=float, default=0.0, help="strength disorder of the layer")
     ap.add_argument("--out", help="also write the table (markdown) here")
-    ap.add_argument("--one-thread", metavar="STATE", help=argparse.SUPPRESS)   # the child's part
+    ap.add_argument("--one-thread", action="store_true", help=argparse.SUPPRESS)   # the child's part
+    ap.add_argument("--state", help=argparse.SUPPRESS)      # the child's late layer (npz)
     ap.add_argument("--no-contacts", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
 
@@ -92,8 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     # the evolving state of the late layer, copied into every simulation made below
     state_fields = ("q_corrected", "beam_intact", "beam_broken_at", "beam_broken_step", "sample_broken")
     late_state = None
-    if args.one_thread and args.late is not None:
-        with np.load(args.one_thread) as d:
+    if args.state:
+        with np.load(args.state) as d:
             late_state = {"n": int(d["n"]), "q": [d[f"q{k}"] for k in range(int(d["order"]))]}
             late_state.update({name: d[name] for name in state_fields})
             eps = float(d["eps"])
@@ -151,17 +152,14 @@ def main(argv: list[str] | None = None) -> int:
     def team_step_one_thread(contacts: bool) -> float:
         """team_step(1) in a child process whose Taichi runtime has one thread."""
         with tempfile.TemporaryDirectory() as tmp:
-            state = os.path.join(tmp, "state.npz")
-            if late_state is not None:
+            cmd = [sys.executable, os.path.abspath(__file__), "--L", str(args.L), "--steps", str(args.steps),
+                   "--warmup", str(args.warmup), "--delta", repr(args.delta), "--one-thread"]
+            if late_state is not None:                   # the child steps the same layer
+                state = os.path.join(tmp, "state.npz")
                 np.savez(state, n=late_state["n"], order=len(late_state["q"]), eps=eps,
                          **{f"q{k}": a for k, a in enumerate(late_state["q"])},
                          **{name: late_state[name] for name in state_fields})
-            else:
-                np.savez(state, n=0)
-            cmd = [sys.executable, os.path.abspath(__file__), "--L", str(args.L), "--steps", str(args.steps),
-                   "--warmup", str(args.warmup), "--delta", repr(args.delta), "--one-thread", state]
-            if args.late is not None:
-                cmd += ["--late", repr(args.late)]
+                cmd += ["--late", repr(args.late), "--state", state]
             if not contacts:
                 cmd.append("--no-contacts")
             done = subprocess.run(cmd, capture_output=True, text=True, check=True)

@@ -738,32 +738,17 @@ class Engine:
         self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
-    def polygon_vertices(self, p):
-        """Current vertices of polygon p (MAX_VERTS x 2 matrix), their count, the centroid."""
-        V = ti.Matrix.zero(float, MAX_VERTS, 2)
+    def vertex_run(self, p, first, cap: ti.template()):
+        """The current vertices of polygon p from vertex ``first`` on (-1: its last),
+        counter-clockwise, at most ``cap`` (a compile-time int) of them: the cap x 2 matrix,
+        how many it holds, p's vertex count and its centroid."""
+        V = ti.Matrix.zero(float, cap, 2)
         start = self.polygon_vert_offset[p]
         nv = self.polygon_vert_offset[p + 1] - start
         qp = self.q[0][p]
         c = self.polygon_r0[p] + ti.Vector([qp[0], qp[1]])
-        for k in range(nv):
-            v = c + rotate(self.polygon_vert_rel[start + k], qp[2])
-            V[k, 0] = v[0]
-            V[k, 1] = v[1]
-        return V, nv, c
-
-    @ti.func
-    def window_vertices(self, p, e):
-        """The current vertices of polygon p around its edge e (from vertex e to e + 1):
-        vertices e - 1, e, e + 1, e + 2 (4 x 2 matrix, counter-clockwise, fewer if p has
-        fewer), their count, whether the edge from the last back to the first cuts
-        through p (p has more than 4 vertices), and p's centroid."""
-        V = ti.Matrix.zero(float, WINDOW, 2)
-        start = self.polygon_vert_offset[p]
-        nv = self.polygon_vert_offset[p + 1] - start
-        qp = self.q[0][p]
-        c = self.polygon_r0[p] + ti.Vector([qp[0], qp[1]])
-        w = ti.min(nv, WINDOW)
-        k = e - 1
+        w = ti.min(nv, cap)
+        k = first
         if k < 0:
             k += nv
         for t in range(w):
@@ -773,6 +758,21 @@ class Engine:
             k += 1
             if k == nv:
                 k = 0
+        return V, w, nv, c
+
+    @ti.func
+    def polygon_vertices(self, p):
+        """Current vertices of polygon p (MAX_VERTS x 2 matrix), their count, the centroid."""
+        V, w, nv, c = self.vertex_run(p, 0, MAX_VERTS)
+        return V, nv, c
+
+    @ti.func
+    def window_vertices(self, p, e):
+        """The current vertices of polygon p around its edge e (from vertex e to e + 1):
+        vertices e - 1, e, e + 1, e + 2 (4 x 2 matrix, counter-clockwise, fewer if p has
+        fewer), their count, whether the edge from the last back to the first cuts
+        through p (p has more than 4 vertices), and p's centroid."""
+        V, w, nv, c = self.vertex_run(p, e - 1, WINDOW)
         return V, w, ti.cast(nv > WINDOW, ti.i32), c
 
     @ti.func
@@ -1058,12 +1058,16 @@ class Engine:
         """(N, 3) polygon forces and torques of the last :meth:`compute_forces`."""
         return self.polygons_in_model_order(self.polygon_force.to_numpy().astype(np.float64))
 
+    def _per_beam(self, kernel, dtype) -> np.ndarray:
+        """(B,) values that ``kernel`` writes for every stored beam, in the model's order."""
+        out = np.zeros(self.model.n_beams, dtype)
+        if self.model.n_beams:
+            kernel(out)
+        return self.beams_in_model_order(out)
+
     def contact_reach(self) -> np.ndarray:
         """(B,) :meth:`gap_reach` of every beam at the current positions [cm]."""
-        out = np.zeros(self.model.n_beams, np.float64)
-        if self.model.n_beams:
-            self._contact_reach(out)
-        return self.beams_in_model_order(out)
+        return self._per_beam(self._contact_reach, np.float64)
 
     @ti.kernel
     def _contact_reach(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1)):
@@ -1076,10 +1080,7 @@ class Engine:
         (:meth:`piece_overlap`) give at the current positions, whatever the beam's state:
         0 no overlap, 1 an overlap that is the polygons' (the contact needs no more), 2
         an overlap that reaches a piece's cut (the contact clips the whole polygons)."""
-        out = np.zeros(self.model.n_beams, np.int32)
-        if self.model.n_beams:
-            self._contact_pieces(out)
-        return self.beams_in_model_order(out)
+        return self._per_beam(self._contact_pieces, np.int32)
 
     @ti.kernel
     def _contact_pieces(self, out: ti.types.ndarray(dtype=ti.i32, ndim=1)):
