@@ -27,7 +27,7 @@ The layer is loaded like ``taichi-shrink bench`` does: a sudden strain of 0.8 ep
 - *contacts*: how many broken beams pass the bound that skips the exact overlap
   (``Engine.gap_reach``), and how many of those overlap and carry a contact force: what
   a tighter bound could still skip; and how many of them the polygons' pieces around
-  the shared edge settle (``Engine.piece_overlap``) without clipping the whole polygons.
+  the shared edge settle (``Engine.clip_pair``) without clipping the whole polygons.
 """
 
 from __future__ import annotations
@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     out(f"contacts: {candidates} of the {broken} broken beams pass the bound to the exact overlap "
         f"(Engine.gap_reach) in the profiled state, and {touching} of those overlap (a contact force); "
         f"the pieces around the shared edge settle {settled} of the {candidates} "
-        f"(Engine.piece_overlap), the others clip the whole polygons")
+        f"(Engine.clip_pair), the others clip the whole polygons")
     from taichi_shrink.bench import describe_machine, machine_info
     out(f"on {describe_machine(machine_info())}")
     if args.out:

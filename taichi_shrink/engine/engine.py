@@ -28,7 +28,6 @@ All give the same numbers bit for bit (tested).
 
 
 import logging
-import math
 import time
 
 import numpy as np
@@ -38,8 +37,8 @@ from ..runtime import real_dtype
 from .layout import StaggeredFields
 from .model import Model
 from .order import level_order, reach, storage_model
-from .physics import (MAX_VERTS, WINDOW, beam_kinematics, breaking_criterion, clip_overlap,
-                      cross2, overlap_polygon, rotate, timoshenko_beam)
+from .physics import (MAX_CLIP, MAX_VERTS, WINDOW, beam_kinematics, breaking_criterion, clip_overlap,
+                      cross2, rotate, timoshenko_beam)
 
 __all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth", "wave_min_bytes"]
 
@@ -319,7 +318,6 @@ class Engine:
         self.model = model
         self.n_beams = B
         self.n_polygons = N
-        self.size.from_numpy(np.array([N, B], np.int32))
         # the order the fields store the polygons and beams in: the model's, or, where the
         # wavefront kernel runs, by levels (engine/order.py), which shortens its lag; the
         # fields' element k is the model's polygon _order[k], beam _beams[k]
@@ -333,17 +331,13 @@ class Engine:
                 self._store, self._order, self._beams = stored, order, beams
                 self._inv_p, self._inv_b = np.argsort(order), np.argsort(beams)
                 lag, self.wave = lag_s, wave_s
-        first = self.first_beams(self._store)
-        self.polygon_first_beam.from_numpy(first)
         # the polygons and the beams in `team` equal shares, one per team thread
         bounds = np.zeros((2, TEAM_MAX + 1), np.int32)
         for row, count in enumerate((N, B)):
             bounds[row, :self.team + 1] = [count * w // self.team for w in range(self.team + 1)]
-        self.team_bounds.from_numpy(bounds)
-        self.wave_lag[None] = lag
         self._window = [0.0, 0.0]      # wall and CPU time [s] of the team's launches (_watch_team)
         self._warned = False
-        self._upload()
+        self._upload(self.first_beams(self._store), bounds, lag)
         self.reset()
 
     @staticmethod
@@ -400,23 +394,82 @@ class Engine:
         want = threads if team is None else int(team)
         return max(1, min(want, threads, cores(), TEAM_MAX))
 
-    def _upload(self) -> None:
+    #: the static layer's arrays, by length: the polygons', the polygons' offsets (one more),
+    #: the vertices', the beams'; each of real or of integer numbers, in the model's names
+    #: (polygon_first_beam: :meth:`first_beams`)
+    UPLOAD = (("polygon", ("polygon_r0", "polygon_mass", "polygon_inertia", "polygon_Ds", "polygon_gamma"),
+               ("polygon_free", "polygon_sample")),
+              ("offset", (), ("polygon_vert_offset", "polygon_beam_offset", "polygon_first_beam")),
+              ("vertex", ("polygon_vert_rel",), ()),
+              ("beam", ("beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
+                        "beam_inv_theta_th", "beam_contact_k", "beam_gap_axis", "beam_gap0", "beam_gap_arm",
+                        "beam_gap_turn", "beam_gap_margin"),
+               ("beam_i", "beam_j", "beam_sample", "beam_slot_i", "beam_slot_j", "beam_edge_i", "beam_edge_j")))
+
+    def _upload(self, first: np.ndarray, bounds: np.ndarray, lag: int) -> None:
+        """Put the static layer (:attr:`UPLOAD`; the arrays of polygon_first_beam ``first``,
+        team_bounds ``bounds`` and wave_lag ``lag``) into the fields, each padded with zeros
+        to its field's length, by one kernel: a kernel per field (``from_numpy``) took
+        ~3 s of Taichi compilation for every engine where its kernels were not cached."""
         m = self._store
-        for name in ("polygon_r0", "polygon_mass", "polygon_inertia", "polygon_free", "polygon_sample",
-                     "polygon_Ds", "polygon_gamma", "polygon_vert_offset", "polygon_vert_rel",
-                     "polygon_beam_offset", "beam_i", "beam_j", "beam_sample",
-                     "beam_d0", "beam_l0", "beam_Db", "beam_beta", "beam_d", "beam_inv_eps_th2",
-                     "beam_inv_theta_th", "beam_contact_k", "beam_slot_i", "beam_slot_j",
-                     "beam_gap_axis", "beam_gap0", "beam_gap_arm", "beam_edge_i", "beam_edge_j", "beam_gap_turn",
-                     "beam_gap_margin"):
-            arr = np.asarray(getattr(m, name))
-            if arr.shape[0] == 0:
-                continue
-            field = getattr(self, name)
-            if arr.shape[0] < field.shape[0]:
-                pad = np.zeros((field.shape[0] - arr.shape[0],) + arr.shape[1:], arr.dtype)
-                arr = np.concatenate([arr, pad])
-            field.from_numpy(arr.astype(self._np_dtype(field)))
+        arrays, spec = [], []
+        for _, reals, ints in self.UPLOAD:
+            for names, dtype in ((reals, np.float64), (ints, np.int32)):
+                fields = [getattr(self, name) for name in names]
+                length = fields[0].shape[0] if fields else 1
+                cols = [np.asarray(first if name == "polygon_first_beam" else getattr(m, name), dtype)
+                        for name in names]
+                cols = [c.reshape(len(c), -1) for c in cols]
+                table = np.zeros((length, max(1, sum(c.shape[1] for c in cols))), dtype)
+                col, entry = 0, []
+                for f, c in zip(fields, cols):
+                    table[:len(c), col:col + c.shape[1]] = c
+                    entry.append((f, col, c.shape[1] if isinstance(f, ti.MatrixField) else 0))
+                    col += c.shape[1]
+                arrays.append(table)
+                spec.append(tuple(entry))
+        misc = np.concatenate([[self.n_polygons, self.n_beams, lag], bounds.ravel()]).astype(np.int32)
+        self._upload_spec = tuple(spec)
+        self._upload_kernel(*arrays, misc)
+
+    @ti.kernel
+    def _upload_kernel(self, a0: ti.types.ndarray(), a1: ti.types.ndarray(), a2: ti.types.ndarray(),
+                       a3: ti.types.ndarray(), a4: ti.types.ndarray(), a5: ti.types.ndarray(),
+                       a6: ti.types.ndarray(), a7: ti.types.ndarray(), misc: ti.types.ndarray()):
+        """The fields of :attr:`UPLOAD` from its tables a0 ... a7 (real, integer by turns;
+        rows: elements, columns: the fields' components side by side, as _upload_spec
+        says), size, wave_lag and team_bounds from ``misc``."""
+        self._scatter(a0, ti.static(self._upload_spec[0]))
+        self._scatter(a1, ti.static(self._upload_spec[1]))
+        self._scatter(a2, ti.static(self._upload_spec[2]))
+        self._scatter(a3, ti.static(self._upload_spec[3]))
+        self._scatter(a4, ti.static(self._upload_spec[4]))
+        self._scatter(a5, ti.static(self._upload_spec[5]))
+        self._scatter(a6, ti.static(self._upload_spec[6]))
+        self._scatter(a7, ti.static(self._upload_spec[7]))
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            self.size[0] = misc[0]
+            self.size[1] = misc[1]
+            self.wave_lag[None] = misc[2]
+            for w in range(TEAM_MAX + 1):
+                self.team_bounds[0, w] = misc[3 + w]
+                self.team_bounds[1, w] = misc[3 + TEAM_MAX + 1 + w]
+
+    @ti.func
+    def _scatter(self, a: ti.template(), spec: ti.template()):
+        """Rows of table ``a`` into the fields of ``spec`` ((field, first column, vector
+        width or 0 for a scalar field), ...), cast to the fields' type."""
+        if ti.static(len(spec) > 0):
+            for k in range(a.shape[0]):
+                for f, col, width in ti.static(spec):
+                    if ti.static(width == 0):
+                        f[k] = ti.cast(a[k, col], f.dtype)
+                    else:
+                        v = f[k]
+                        for c in ti.static(range(width)):
+                            v[c] = ti.cast(a[k, col + c], f.dtype)
+                        f[k] = v
 
     @staticmethod
     def _np_dtype(field):
@@ -424,19 +477,28 @@ class Engine:
 
     def reset(self) -> None:
         """Undeformed, at rest, every beam intact."""
-        for f in self.q:
-            f.fill(0)
-        self.polygon_force.fill(0)
-        self.slot_force.fill(0)
-        self.beam_intact.fill(1)
-        self.beam_broken_at.fill(math.nan)
-        self.beam_broken_step.fill(-1)
-        self.sample_broken.fill(0)
-        self.sample_bad.fill(0)
+        self._reset_kernel(1 if self.model.n_beams else 0)
+
+    @ti.kernel
+    def _reset_kernel(self, intact: ti.i32):
+        """Every polygon at rest where it was built, every beam ``intact`` (0 or 1), no
+        break, no flag: the state fields of :meth:`reset` in one kernel (a ``fill`` per
+        field compiled a kernel for each)."""
+        for p in range(self.q_corrected.shape[0]):
+            for k in ti.static(range(self.order)):
+                self.q[k][p] = ti.Vector([0.0, 0.0, 0.0])
+            self.polygon_force[p] = ti.Vector([0.0, 0.0, 0.0])
+            self.q_corrected[p] = ti.Vector([0.0, 0.0, 0.0])
+        for k in range(self.slot_force.shape[0]):
+            self.slot_force[k] = ti.Vector([0.0, 0.0, 0.0])
+        for b in range(self.beam_intact.shape[0]):
+            self.beam_intact[b] = intact
+            self.beam_broken_at[b] = ti.math.nan
+            self.beam_broken_step[b] = -1
+        for k in range(self.sample_broken.shape[0]):
+            self.sample_broken[k] = 0
+            self.sample_bad[k] = 0
         self.max_criterion[None] = 0
-        self.q_corrected.fill(0)
-        if self.model.n_beams == 0:
-            self.beam_intact.fill(0)
 
     # ================================================================ the time step
     def step(self, eps: float, n: int) -> None:
@@ -526,6 +588,7 @@ class Engine:
                 w = t // ti.static(TEAM_SPREAD)
                 p_lo, p_hi = self.team_range(w, ti.static(0))
                 b_lo, b_hi = self.team_range(w, ti.static(1))
+                P, Q, buf, lab = self.contact_scratch()
                 for p in range(p_lo, p_hi):
                     self.predict_polygon(p)
                 ok = self.team_barrier()
@@ -536,7 +599,7 @@ class Engine:
                     eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
                     crit = ti.cast(0.0, self.max_criterion.dtype)
                     for b in range(b_lo, b_hi):
-                        crit = ti.max(crit, self.beam_step(b, k > 0, n, eps, eps_prev))
+                        crit = ti.max(crit, self.beam_step(b, k > 0, n, eps, eps_prev, P, Q, buf, lab))
                     ti.atomic_max(self.max_criterion[None], crit)
                     ok = self.team_barrier()
                     if ok:
@@ -572,6 +635,7 @@ class Engine:
                 b_lo, b_hi = self.team_range(w, ti.static(1))
                 blocks = (self.size[0] + ti.static(WAVE_BLOCK) - 1) // ti.static(WAVE_BLOCK)
                 g = self.wave_lag[None]
+                P, Q, buf, lab = self.contact_scratch()
                 for p in range(p_lo, p_hi):
                     self.predict_polygon(p)
                 ok = self.team_barrier()
@@ -585,8 +649,8 @@ class Engine:
                             m = ((pos - s * g) // blocks) * D + s   # step m of the chunk
                             c = (pos - s * g) % blocks               # at block c
                             if m < count:
-                                crit = ti.max(crit, self.advance_block(c, m, n0, count,
-                                                                       eps_per_step, eps_base))
+                                crit = ti.max(crit, self.advance_block(c, m, n0, count, eps_per_step,
+                                                                       eps_base, P, Q, buf, lab))
                     ok = self.team_barrier()
                     pos += 1
                 ti.atomic_max(self.max_criterion[None], crit)
@@ -594,9 +658,11 @@ class Engine:
                     self.check_last_step(b_lo, b_hi, n0 + count, eps_per_step, eps_base)
 
     @ti.func
-    def advance_block(self, c, m, n0, count, eps_per_step, eps_base):
+    def advance_block(self, c, m, n0, count, eps_per_step, eps_base, P: ti.template(), Q: ti.template(),
+                      buf: ti.template(), lab: ti.template()):
         """Step n0 + 1 + m of the wavefront kernel on block c: its own beams, then its
-        polygons. Returns the largest breaking criterion of the step before."""
+        polygons (P, Q, buf, lab: :meth:`contact_scratch`). Returns the largest breaking
+        criterion of the step before."""
         n = n0 + 1 + m
         eps = eps_base + ti.f64(n) * eps_per_step
         eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
@@ -604,22 +670,24 @@ class Engine:
         hi = ti.min(lo + ti.static(WAVE_BLOCK), self.size[0])
         crit = ti.cast(0.0, self.max_criterion.dtype)
         for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
-            crit = ti.max(crit, self.beam_step(b, m > 0, n, eps, eps_prev))
+            crit = ti.max(crit, self.beam_step(b, m > 0, n, eps, eps_prev, P, Q, buf, lab))
         for p in range(lo, hi):
             self.advance_polygon(p, m + 1 < count)
         return crit
 
     @ti.func
-    def beam_step(self, b, check_prev, n, eps, eps_prev):
+    def beam_step(self, b, check_prev, n, eps, eps_prev, P: ti.template(), Q: ti.template(),
+                  buf: ti.template(), lab: ti.template()):
         """The one-launch kernels' beam work of step n: the breaking check of step n - 1
         (when ``check_prev``; from q_corrected), then the beam's force, or its contact
-        once broken. Returns the check's criterion (0 without one)."""
+        once broken (P, Q, buf, lab: :meth:`contact_scratch`). Returns the check's
+        criterion (0 without one)."""
         crit = ti.cast(0.0, self.max_criterion.dtype)
         if check_prev:
             crit = self.check_beam(b, eps_prev, n - 1)
         self.beam_force(b, eps)                    # intact beams (zero for broken ones)
         if ti.static(self.contacts):
-            self.contact_force(b)                  # broken beams
+            self.contact_force(b, P, Q, buf, lab)   # broken beams
         return crit
 
     @ti.func
@@ -684,7 +752,8 @@ class Engine:
         """Repulsion between polygons whose beam has broken (MODEL §3)."""
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
-            self.contact_force(b)
+            P, Q, buf, lab = self.contact_scratch()
+            self.contact_force(b, P, Q, buf, lab)
 
     @ti.kernel
     def gather_forces(self):
@@ -738,16 +807,25 @@ class Engine:
         self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
-    def vertex_run(self, p, first, cap: ti.template()):
+    def contact_scratch(self):
+        """The work space of a contact, made once per thread and passed on by reference
+        (template arguments), so that no contact fills its own: P, Q (MAX_VERTS x 2) the
+        vertices of the two polygons or pieces, buf (2 MAX_CLIP x 2) and lab (2 MAX_CLIP)
+        :func:`clip_overlap`'s."""
+        return (ti.Matrix.zero(float, MAX_VERTS, 2), ti.Matrix.zero(float, MAX_VERTS, 2),
+                ti.Matrix.zero(float, 2 * MAX_CLIP, 2), ti.Vector([0] * (2 * MAX_CLIP)))
+
+    @ti.func
+    def vertex_run(self, p, first, count, V: ti.template()):
         """The current vertices of polygon p from vertex ``first`` on (-1: its last),
-        counter-clockwise, at most ``cap`` (a compile-time int) of them: the cap x 2 matrix,
-        how many it holds, p's vertex count and its centroid."""
-        V = ti.Matrix.zero(float, cap, 2)
+        counter-clockwise, at most ``count`` of them, into the rows of V (MAX_VERTS x 2;
+        the rows past them are left as they are): how many, p's vertex count and its
+        centroid."""
         start = self.polygon_vert_offset[p]
         nv = self.polygon_vert_offset[p + 1] - start
         qp = self.q[0][p]
         c = self.polygon_r0[p] + ti.Vector([qp[0], qp[1]])
-        w = ti.min(nv, cap)
+        w = ti.min(nv, count, MAX_VERTS)
         k = first
         if k < 0:
             k += nv
@@ -758,22 +836,7 @@ class Engine:
             k += 1
             if k == nv:
                 k = 0
-        return V, w, nv, c
-
-    @ti.func
-    def polygon_vertices(self, p):
-        """Current vertices of polygon p (MAX_VERTS x 2 matrix), their count, the centroid."""
-        V, w, nv, c = self.vertex_run(p, 0, MAX_VERTS)
-        return V, nv, c
-
-    @ti.func
-    def window_vertices(self, p, e):
-        """The current vertices of polygon p around its edge e (from vertex e to e + 1):
-        vertices e - 1, e, e + 1, e + 2 (4 x 2 matrix, counter-clockwise, fewer if p has
-        fewer), their count, whether the edge from the last back to the first cuts
-        through p (p has more than 4 vertices), and p's centroid."""
-        V, w, nv, c = self.vertex_run(p, e - 1, WINDOW)
-        return V, w, ti.cast(nv > WINDOW, ti.i32), c
+        return w, nv, c
 
     @ti.func
     def may_touch(self, b):
@@ -808,58 +871,86 @@ class Engine:
                 - (qj[0] * n[0] + qj[1] * n[1]) - behind_j)
 
     @ti.func
-    def contact_force(self, b):
-        """Contact of the two polygons of a broken beam (MODEL §3), zero when apart."""
+    def contact_force(self, b, P: ti.template(), Q: ti.template(), buf: ti.template(), lab: ti.template()):
+        """Contact of the two polygons of a broken beam (MODEL §3), zero when apart (P, Q,
+        buf, lab: :meth:`contact_scratch`)."""
         if not self.beam_intact[b]:
             f_i = ti.Vector([0.0, 0.0, 0.0])
             f_j = ti.Vector([0.0, 0.0, 0.0])
             if self.may_touch(b):
-                f_i, f_j = self.overlap_force(b)
+                f_i, f_j = self.overlap_force(b, P, Q, buf, lab)
             self.slot_force[self.beam_slot_i[b]] = f_i
             self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
-    def piece_overlap(self, b):
-        """The overlap of polygons i and j's pieces around their shared edge (four
-        vertices each: :meth:`window_vertices`), P's clipped by Q's edges from the shared
-        edge on (for an open crack the first clip empties it): :func:`clip_overlap`'s
-        (area, centroid, count, p1, p2, cut), the centroids of i and j, and the ends of
-        the shared edge on j (from j's vertex ``beam_edge_j`` to the next)."""
+    def clip_pair(self, b, whole, P: ti.template(), Q: ti.template(), buf: ti.template(), lab: ti.template()):
+        """The overlap of polygons i and j of beam b: of their pieces around the shared edge
+        (``whole`` 0: four vertices each, from the vertex before the edge on; P's clipped
+        by Q's edges from the shared edge on, so that for an open crack the first clip
+        empties it), or of the whole polygons (``whole`` 1), which are apart, without a
+        clip, where every vertex of i lies outside j's shared edge (what the whole clip's
+        first edge would find). Returns :func:`clip_overlap`'s (area, centroid, count, p1,
+        p2, cut) and the centroids of i and j. P, Q, buf, lab: :meth:`contact_scratch`."""
         i, j = self.beam_i[b], self.beam_j[b]
-        P, n_p, cut_p, c_i = self.window_vertices(i, self.beam_edge_i[b])
-        Q, n_q, cut_q, c_j = self.window_vertices(j, self.beam_edge_j[b])
+        e_i, e_j = self.beam_edge_i[b], self.beam_edge_j[b]
+        first_i, first_j, count, e0 = e_i - 1, e_j - 1, WINDOW, 1
+        if whole:
+            first_i, first_j, count, e0 = 0, 0, MAX_VERTS, e_j
+        n_p, nv_p, c_i = self.vertex_run(i, first_i, count, P)
+        n_q, nv_q, c_j = self.vertex_run(j, first_j, count, Q)
+        p_cut = 0                                        # P's piece's edge back to its first vertex
         q_cut = -1                                       # Q's piece's edge through Q
-        if cut_q:
-            q_cut = WINDOW - 1
-        area, centroid, count, p1, p2, cut = clip_overlap(P, n_p, Q, n_q, 1, cut_p, q_cut, 2 * WINDOW)
-        a = ti.Vector([Q[1, 0], Q[1, 1]])
-        e = ti.Vector([Q[2, 0], Q[2, 1]])
-        return area, centroid, count, p1, p2, cut, c_i, c_j, a, e
+        if not whole:
+            p_cut = ti.cast(nv_p > WINDOW, ti.i32)
+            if nv_q > WINDOW:
+                q_cut = WINDOW - 1
+        touch = True
+        if whole:                                        # apart if all of i lies outside j's shared edge
+            e1 = e_j + 1
+            if e1 == n_q:
+                e1 = 0
+            a = ti.Vector([Q[e_j, 0], Q[e_j, 1]])
+            ab = ti.Vector([Q[e1, 0], Q[e1, 1]]) - a
+            touch = False
+            for k in range(n_p):
+                if cross2(ab, ti.Vector([P[k, 0], P[k, 1]]) - a) >= 0.0:
+                    touch = True
+                    break
+        area = 0.0
+        centroid = ti.Vector([0.0, 0.0])
+        count_x = 0
+        p1 = ti.Vector([0.0, 0.0])
+        p2 = ti.Vector([0.0, 0.0])
+        cut = 1
+        if touch:
+            area, centroid, count_x, p1, p2, cut = clip_overlap(P, n_p, Q, n_q, e0, p_cut, q_cut, buf, lab, MAX_CLIP)
+        return area, centroid, count_x, p1, p2, cut, c_i, c_j
 
     @ti.func
-    def overlap_force(self, b):
+    def overlap_force(self, b, P: ti.template(), Q: ti.template(), buf: ti.template(), lab: ti.template()):
         """F = Y A_ov / L_ij, normal to the contact line, applied at its middle.
 
         Displacements are small beside a polygon, so two neighbours overlap in a thin
         sliver along their shared edge: the overlap of the polygons' pieces around that
-        edge is theirs unless it reaches a piece's cut or is empty (:meth:`piece_overlap`).
+        edge is theirs unless it reaches a piece's cut or is empty (:meth:`clip_pair`).
         Then the polygons are apart if all of i lies outside j's shared edge (an open
-        crack: the whole clip's first edge would empty i), and else clipped whole."""
+        crack: the whole clip's first edge would empty i), and else clipped whole. The
+        two clips are one loop over ``whole``, so that Taichi compiles the clip once per
+        kernel: two inlined clips made it compile several times slower."""
         i, j = self.beam_i[b], self.beam_j[b]
         f_i = ti.Vector([0.0, 0.0, 0.0])
         f_j = ti.Vector([0.0, 0.0, 0.0])
-        area, centroid, count, p1, p2, cut, c_i, c_j, a, e = self.piece_overlap(b)
-        if cut or area == 0.0:
-            area = 0.0
-            P, n_p, _ = self.polygon_vertices(i)
-            apart = True
-            for k in range(n_p):
-                if cross2(e - a, ti.Vector([P[k, 0], P[k, 1]]) - a) >= 0.0:
-                    apart = False
-                    break
-            if not apart:
-                Q, n_q, _ = self.polygon_vertices(j)
-                area, centroid, count, p1, p2 = overlap_polygon(P, n_p, Q, n_q, self.beam_edge_j[b])
+        area = 0.0
+        centroid = ti.Vector([0.0, 0.0])
+        count = 0
+        p1 = ti.Vector([0.0, 0.0])
+        p2 = ti.Vector([0.0, 0.0])
+        c_i = ti.Vector([0.0, 0.0])
+        c_j = ti.Vector([0.0, 0.0])
+        for whole in range(2):
+            area, centroid, count, p1, p2, cut, c_i, c_j = self.clip_pair(b, whole, P, Q, buf, lab)
+            if not (cut or area == 0.0):
+                break
         if area > 0.0:
             normal = ti.Vector([0.0, 0.0])
             point = centroid
@@ -1077,7 +1168,7 @@ class Engine:
 
     def contact_pieces(self) -> np.ndarray:
         """(B,) i32: what the pieces of each beam's two polygons around their shared edge
-        (:meth:`piece_overlap`) give at the current positions, whatever the beam's state:
+        (:meth:`clip_pair`) give at the current positions, whatever the beam's state:
         0 no overlap, 1 an overlap that is the polygons' (the contact needs no more), 2
         an overlap that reaches a piece's cut (the contact clips the whole polygons)."""
         return self._per_beam(self._contact_pieces, np.int32)
@@ -1086,7 +1177,8 @@ class Engine:
     def _contact_pieces(self, out: ti.types.ndarray(dtype=ti.i32, ndim=1)):
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
-            area, centroid, count, p1, p2, cut, c_i, c_j, a, e = self.piece_overlap(b)
+            P, Q, buf, lab = self.contact_scratch()
+            area, centroid, count, p1, p2, cut, c_i, c_j = self.clip_pair(b, 0, P, Q, buf, lab)
             code = 0
             if area > 0.0:
                 code = 1 + cut

@@ -102,33 +102,27 @@ def _segment_cut(p, q, a, b):
 
 
 @ti.func
-def overlap_polygon(P, n_p, Q, n_q, e0):
-    """Intersection of two convex counter-clockwise polygons (Sutherland–Hodgman), and
-    the points where their boundaries cross (the ends of the contact line).
+def clip_overlap(P: ti.template(), n_p, Q: ti.template(), n_q, e0, p_cut, q_cut, buf: ti.template(),
+                 lab: ti.template(), cap: ti.template()):
+    """Intersection of two convex counter-clockwise pieces P, Q of two polygons
+    (Sutherland–Hodgman), the points where their boundaries cross (the ends of the
+    contact line), and whether the intersection is the whole polygons' (MODEL §3).
 
-    P, Q: MAX_VERTS x 2 vertex matrices with n_p, n_q vertices used; P is clipped by
-    Q's edges in turn from edge e0 on (from vertex e0 to e0 + 1; any e0 gives the same
-    intersection: the edge facing P first cuts P down to the overlap soonest).
-    Returns (area [cm^2], centroid [cm], count, p1, p2): the intersection's area (0 if
-    disjoint) and centroid, and its ``count`` vertices where the boundary of P meets the
-    boundary of Q, the first one p1 and p2 the one farthest from it.
-    """
-    area, centroid, count, p1, p2, cut = clip_overlap(P, n_p, Q, n_q, e0, 0, -1, MAX_CLIP)
-    return area, centroid, count, p1, p2
-
-
-@ti.func
-def clip_overlap(P, n_p, Q, n_q, e0, p_cut, q_cut, cap: ti.template()):
-    """:func:`overlap_polygon` of two convex pieces P, Q of the polygons, and whether the
-    intersection is the whole polygons' (MODEL §3).
+    P, Q: vertex matrices (rows x 2) with n_p, n_q vertices used; P is clipped by Q's
+    edges in turn from edge e0 on (from vertex e0 to e0 + 1; any e0 gives the same
+    intersection: the edge facing P first cuts P down to the overlap soonest). Returns
+    (area [cm^2], centroid [cm], count, p1, p2, cut): the intersection's area (0 if
+    disjoint) and centroid, its ``count`` vertices where the boundary of P meets the
+    boundary of Q, the first one p1 and p2 the one farthest from it, and ``cut``.
 
     P's edge from its last vertex to vertex 0 is a cut through its polygon when
     ``p_cut`` is 1 (its boundary when 0), Q's edge ``q_cut`` is one through Q's polygon
-    (-1: none); ``cap`` (a compile-time int) bounds the intersection's vertex count. The
+    (-1: none); ``buf`` (2 cap x 2) and ``lab`` (2 cap) are its work space, passed by
+    reference (``cap``, a compile-time int, bounds the intersection's vertex count). The
     pieces' intersection is the polygons' intersection when it is not empty and none of
     its edges lies on a cut: a convex set inside both polygons whose whole boundary lies
-    on their boundaries is their intersection. Returns (area, centroid, count, p1, p2,
-    cut), ``cut`` 1 when that does not hold (an edge on a cut, or nothing left).
+    on their boundaries is their intersection; ``cut`` is 1 when that does not hold (an
+    edge on a cut, or nothing left). Whole polygons have no cut (p_cut 0, q_cut -1).
 
     Every vertex of the clipped polygon carries where the edge arriving at it lies: on
     P's boundary (-1), on P's cut (-2) or on the line of Q's edge e (e). A vertex whose
@@ -137,13 +131,12 @@ def clip_overlap(P, n_p, Q, n_q, e0, p_cut, q_cut, cap: ti.template()):
     as it is and is skipped. The clipped polygon lives in one half of a two-part buffer
     and each clip writes the other half.
     """
-    buf = ti.Matrix.zero(float, 2 * cap, 2)
-    lab = ti.Vector([-1] * (2 * cap))
-    if p_cut:
-        lab[0] = -2
     for k in range(n_p):
         buf[k, 0] = P[k, 0]
         buf[k, 1] = P[k, 1]
+        lab[k] = -1
+    if p_cut:
+        lab[0] = -2
     m = n_p
     src = 0
     for t in range(n_q):
