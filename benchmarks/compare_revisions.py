@@ -2,7 +2,7 @@
 ratio is what an optimisation gained (this host's speed drifts by tens of per cent within
 minutes, so only interleaved timings compare).
 
-    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|bench|run|movie|sweep|render|lattice] [--rounds 3]
+    python benchmarks/compare_revisions.py BASE [NEW] [--what late-step|bench|run|movie|sweep|render|lattice|compile] [--rounds 3]
 
 BASE and NEW are git revisions (NEW: the working tree when omitted); each is checked out
 into a temporary worktree and imported from there (``PYTHONPATH``), one child process per
@@ -26,6 +26,11 @@ timing, BASE and NEW alternating.
   --samples S --batch 1 --elastic-speedup 10 --until 0.05`` (two workers of one thread,
   S runs each); the CPU time of the sweep and its workers per run, and the wall time.
   Each round has seeds of its own (``--base-seed``), the same in both revisions.
+- ``compile``: a Simulation of an L = ``--L`` layer (default 80) built and its first ten
+  steps run by the team kernel on ``--threads`` threads, in a process whose Taichi
+  offline cache is a new, empty folder, so that every kernel it needs is compiled: the
+  seconds from ``Simulation(...)`` to the end of those steps (Taichi's start-up and the
+  lattice build included; what a first run on a fresh machine pays).
 - ``movie``: the demo's run (``taichi-shrink run --L 80 --until 0.05 --movie m.mp4``: 2
   threads, 201 frames); the wall time of ``Simulation.run``, the renderer built and
   compiled before it as the command line does. ``benchmarks/bench_movie.py`` splits the
@@ -93,6 +98,13 @@ elif args["what"] == "late-step":
         n += 300
         t.append((time.perf_counter() - t0) / 300 * 1e6)
     print(json.dumps({"value": sorted(t)[2], "unit": "us per step"}))
+elif args["what"] == "compile":
+    taichi_shrink.init(threads=args["threads"])
+    t0 = time.perf_counter()
+    sim = Simulation([Params(L=args["L"], seed=args["seed"])], team=args["threads"])
+    sim.engine.advance(0, 10, 1e-6, 0.0)
+    ti.sync()
+    print(json.dumps({"value": time.perf_counter() - t0, "unit": "s to build and compile"}))
 elif args["what"] == "movie":
     import tempfile
     from taichi_shrink.viz.movie import LiveOutput
@@ -171,8 +183,11 @@ def _worktree(rev: str, where: Path) -> Path:
 
 def _child(src: Path, args: dict) -> dict:
     env = dict(os.environ, PYTHONPATH=str(src))
-    out = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(args)], cwd=src, env=env,
-                         check=True, capture_output=True, text=True).stdout
+    with tempfile.TemporaryDirectory(prefix="ts-cache-") as cache:
+        if args["what"] == "compile":            # an empty kernel cache of its own
+            env["TI_OFFLINE_CACHE_FILE_PATH"] = cache
+        out = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(args)], cwd=src, env=env,
+                             check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -180,12 +195,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("base")
     ap.add_argument("new", nargs="?", help="default: the working tree")
-    ap.add_argument("--what", choices=("late-step", "bench", "run", "movie", "sweep", "render", "lattice"), default="late-step")
+    ap.add_argument("--what", choices=("late-step", "bench", "run", "movie", "sweep", "render", "lattice", "compile"), default="late-step")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=1, help="late-step, bench: team threads")
+    ap.add_argument("--threads", type=int, default=1, help="late-step, bench, compile: team threads")
     ap.add_argument("--delta", type=float, default=0.6)
     ap.add_argument("--late", type=float, default=0.045, help="late-step: strain of the state")
-    ap.add_argument("--L", type=int, default=80, help="bench, run, movie, sweep, lattice, render: lattice size")
+    ap.add_argument("--L", type=int, default=80, help="bench, run, movie, sweep, lattice, render, compile: lattice size")
     ap.add_argument("--seed", type=int, default=0, help="run, sweep: the first round's seed")
     ap.add_argument("--samples", type=int, default=3, help="sweep: samples per delta")
     args = ap.parse_args(argv)
