@@ -240,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     # launched before them slowed the serial launches)
     fresh = loaded(serial=True, team=1).engine
     intact = fresh.beams_in_model_order(fresh.beam_intact.to_numpy()) != 0   # as contact_reach, beam_end_forces
-    passing = (fresh.contact_reach() >= 0.0) & ~intact                   # pass Engine.gap_reach's bound
+    passing = (fresh.contact_reach() >= 0.0) & ~intact                   # pass Engine.may_touch
     candidates = int(passing.sum())
     settled = int(((fresh.contact_pieces() == 1) & passing).sum())
     fresh.compute_forces(eps)

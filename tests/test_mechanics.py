@@ -771,7 +771,7 @@ def test_every_contact_of_a_shuffled_layer_equals_the_reference(layer10):
 @pytest.mark.parametrize("shift", [0.0, 0.01])
 @pytest.mark.parametrize("turn", [0.003, 0.03, 0.3, 1.0])
 def test_no_overlapping_pair_is_skipped_by_the_contact_bound(layer10, turn, shift):
-    """Engine.contact_force skips the exact overlap for pairs it proves apart. With every beam
+    """Engine.may_touch skips the exact overlap for pairs it proves apart. With every beam
     broken, turns of every size up to |phi| ~ 1 rad and no shift (neighbours touch
     along their edges, and overlap only where a turn swings an edge's end into the
     neighbour) or small ones (|u| ~ 0.01: cracks barely open or closed), every pair the
@@ -851,7 +851,7 @@ def test_the_shared_edge_of_each_beam_is_found_among_the_polygon_edges(layer10):
 
 @pytest.mark.parametrize("turn", [0.003, 0.03, 0.3, 1.0])
 def test_the_contact_bound_is_never_below_the_exact_reach(layer10, turn):
-    """Engine.contact_reach (the bound by which contact_force skips a pair) is at least the
+    """Engine.contact_reach (the bound by which may_touch skips a pair) is at least the
     exact reach of polygon i past polygon j along the rest normal n of their edge,
     max_i(v . n) - min_j(v . n) over the turned and shifted vertices (numpy), for every
     beam of the L = 10 layer, turns up to ~1 rad; and for small turns it is close to it
@@ -874,48 +874,6 @@ def test_the_contact_bound_is_never_below_the_exact_reach(layer10, turn):
             slack.append(bound[b] - exact)
     if turn <= 0.003:
         assert np.median(slack) <= 1e-4, np.median(slack)
-
-
-@pytest.mark.parametrize("turn", [0.03, 0.5])
-def test_the_contact_bound_moves_no_more_than_its_polygons(layer10, turn):
-    """The team kernel evaluates a broken beam's bound (Engine.contact_reach) again only
-    once its polygons have moved enough to close the margin it found. That rests on
-    |r(q') - r(q)| <= |du_i|_1 + |du_j|_1 + K (|dphi_i| + |dphi_j|) while every turn is
-    at most 1 rad, K = Engine.apart_slope: checked for every beam of the L = 10 layer
-    from shuffled states (turns of sd ``turn``, kept within 1 rad) to the same states
-    moved at random, translations and turns together and turns alone; the turn term is
-    needed (without it the turns alone break the inequality)."""
-    lat, e = layer10["lat"], layer10["engine"]
-    K = e.apart_slope(e.model)
-    assert K > 0.0
-    bi, bj = lat.beam_i, lat.beam_j
-    free = ~lat.polygon_boundary
-    rng = np.random.default_rng(31)
-    short_without_turns = 0
-    for seed in range(3):
-        q = shuffled_q(lat, rng, 0.01, turn)
-        q[:, 2] = np.clip(q[:, 2], -0.98, 0.98)
-        for shift in (3e-3, 0.0):
-            dq = np.zeros_like(q)
-            dq[free, :2] = rng.normal(0.0, shift, (free.sum(), 2))
-            dq[free, 2] = rng.normal(0.0, 0.01, free.sum())
-            q2 = q + dq
-            q2[:, 2] = np.clip(q2[:, 2], -1.0, 1.0)
-            dq = q2 - q
-            e.reset()
-            e.set_q(q)
-            r1 = e.contact_reach()
-            e.set_q(q2)
-            r2 = e.contact_reach()
-            e.reset()
-            du = np.abs(dq[:, 0]) + np.abs(dq[:, 1])
-            translation = du[bi] + du[bj]
-            allowed = translation + K * (np.abs(dq[bi, 2]) + np.abs(dq[bj, 2]))
-            change = np.abs(r2 - r1)
-            assert np.all(change <= allowed + 1e-12), float((change - allowed).max())
-            if shift == 0.0:
-                short_without_turns += int(np.sum(change > translation + 1e-12))
-    assert short_without_turns > 0
 
 
 @pytest.mark.parametrize("L, seed, side_needed", [(12, 0, 0), (10, 12, 1)])

@@ -285,16 +285,16 @@ def test_wavefront_threshold_is_sixteen_l2_caches_per_team_thread(monkeypatch):
 
     monkeypatch.setattr(runtime, "l2_bytes", lambda: 512 * 1024)
     assert (wave_min_bytes(1), wave_min_bytes(2)) == (8 << 20, 16 << 20)
-    assert Engine.wave_plan(layer(80), team=1) == (2, False)          # 7.4 MB
-    assert Engine.wave_plan(layer(104), team=1) == (2, True)          # 12.6 MB
+    assert Engine.wave_plan(layer(80), team=1) == (2, False)          # 7.2 MB
+    assert Engine.wave_plan(layer(104), team=1) == (2, True)          # 12.2 MB
     assert Engine.wave_plan(layer(104), team=2) == (2, False)
-    assert Engine.wave_plan(layer(160), team=2) == (2, True)          # 29.8 MB
+    assert Engine.wave_plan(layer(160), team=2) == (2, True)          # 28.8 MB
     # the engine's own field size decides, where it is given (f32 fields are smaller)
     assert Engine.wave_plan(layer(160), team=2, field_bytes=16 << 20) == (2, True)
     assert Engine.wave_plan(layer(160), team=2, field_bytes=(16 << 20) - 1) == (2, False)
     monkeypatch.setattr(runtime, "l2_bytes", lambda: 2048 * 1024)
     assert Engine.wave_plan(layer(160), team=2) == (2, False)
-    assert Engine.wave_plan(layer(256), team=2) == (2, True)          # 76.3 MB >= 64 MiB
+    assert Engine.wave_plan(layer(256), team=2) == (2, True)          # 73.7 MB >= 64 MiB
     monkeypatch.setattr(runtime, "l2_bytes", lambda: None)
     assert wave_min_bytes(2) == 32 << 20
     assert FIELD_BYTES_PER_POLYGON * 160 * 160 < 32 << 20 <= FIELD_BYTES_PER_POLYGON * 176 * 176

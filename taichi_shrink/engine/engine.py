@@ -74,9 +74,9 @@ WAVE_DEPTH: int | None = None
 WAVE_L2_FACTOR = 16
 #: a core's L2 cache [bytes] where the machine does not say (Linux's sysfs does)
 WAVE_L2_DEFAULT = 1 << 20
-#: an engine's field bytes per polygon in f64 (1,164 at L = 320: `taichi-shrink bench`),
+#: an engine's field bytes per polygon in f64 (1,124 at L = 320: `taichi-shrink bench`),
 #: for :meth:`Engine.wave_plan` of a model without an engine
-FIELD_BYTES_PER_POLYGON = 1164
+FIELD_BYTES_PER_POLYGON = 1124
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
 #: the team's launches of at least TEAM_WATCH_LAUNCH s are watched over windows of
@@ -218,9 +218,6 @@ class Engine:
         self.beam_edge_j = field(ti.i32, Bc)
         self.beam_gap_turn = field(ti.types.vector(4, real), Bc)
         self.beam_gap_margin = field(vec2, Bc)
-        #: team kernel, broken beams: the bound on its polygons' motion since the launch
-        #: began (see contact_force) below which beam b's polygons are surely apart [cm]
-        self.beam_apart_until = field(ti.f64, Bc)
         # ---- evolving state
         self.q = [field(vec3, N) for _ in range(self.order)]
         self.polygon_force = field(vec3, N)        #: (F_x, F_y, M) [dyn, dyn cm]
@@ -243,15 +240,6 @@ class Engine:
         self.team_stuck = field(ti.i32, ())
         #: (2, TEAM_MAX + 1) i32, polygon (row 0) and beam (row 1) ranges of the team threads
         self.team_bounds = field(ti.i32, (2, TEAM_MAX + 1))
-        #: (N,) f64 vec2, team kernel: how far polygon p has moved since the launch began,
-        #: summed over its steps: translation (|du_x| + |du_y| [cm]), turn (|dphi| [rad])
-        self.polygon_moved = field(ti.types.vector(2, ti.f64), N)
-        #: the largest slope of a polygon's lead in any broken beam's gap_reach in the
-        #: polygon's turn, for turns up to 1 rad [cm/rad] (apart_slope)
-        self.apart_k = field(ti.f64, ())
-        #: [cm] how far gap_reach may be off by rounding (a thousand units of the last place
-        #: of the float type, for reaches summed from displacements of a few cm)
-        self.apart_slack = 1e3 * float(np.finfo(np.float64 if real == ti.f64 else np.float32).eps)
         #: (2,) i32, the number of polygons and of beams: the kernels' loop bounds
         self.size = field(ti.i32, 2)
         #: blocks between two steps in flight in the wavefront kernel (see wave_plan)
@@ -442,29 +430,15 @@ class Engine:
                 spec.append(tuple(entry))
         misc = np.concatenate([[self.n_polygons, self.n_beams, lag], bounds.ravel()]).astype(np.int32)
         self._upload_spec = tuple(spec)
-        self._upload_kernel(*arrays, misc, self.apart_slope(m))
-
-    @staticmethod
-    def apart_slope(model: Model) -> float:
-        """K [cm/rad]: no broken beam's :meth:`gap_reach` changes faster than K in either
-        polygon's turn while it is at most 1 rad: the slope of i's lead is at most
-        max(|t_1|, |t_2|) + arm_i (|phi| + phi^2 / 2) <= max |t| + 1.5 arm_i (its rotation
-        terms), or arm_i (an other vertex leading), and the same for j."""
-        if model.n_beams == 0:
-            return 0.0
-        turn = np.abs(np.asarray(model.beam_gap_turn, np.float64))
-        arm = np.asarray(model.beam_gap_arm, np.float64)
-        return float(max((turn[:, :2].max(1) + 1.5 * arm[:, 0]).max(),
-                         (turn[:, 2:].max(1) + 1.5 * arm[:, 1]).max()))
+        self._upload_kernel(*arrays, misc)
 
     @ti.kernel
     def _upload_kernel(self, a0: ti.types.ndarray(), a1: ti.types.ndarray(), a2: ti.types.ndarray(),
                        a3: ti.types.ndarray(), a4: ti.types.ndarray(), a5: ti.types.ndarray(),
-                       a6: ti.types.ndarray(), a7: ti.types.ndarray(), misc: ti.types.ndarray(),
-                       apart_k: ti.f64):
+                       a6: ti.types.ndarray(), a7: ti.types.ndarray(), misc: ti.types.ndarray()):
         """The fields of :attr:`UPLOAD` from its tables a0 ... a7 (real, integer by turns;
         rows: elements, columns: the fields' components side by side, as _upload_spec
-        says), size, wave_lag and team_bounds from ``misc``, and apart_k."""
+        says), size, wave_lag and team_bounds from ``misc``."""
         self._scatter(a0, ti.static(self._upload_spec[0]))
         self._scatter(a1, ti.static(self._upload_spec[1]))
         self._scatter(a2, ti.static(self._upload_spec[2]))
@@ -478,7 +452,6 @@ class Engine:
             self.size[0] = misc[0]
             self.size[1] = misc[1]
             self.wave_lag[None] = misc[2]
-            self.apart_k[None] = apart_k
             for w in range(TEAM_MAX + 1):
                 self.team_bounds[0, w] = misc[3 + w]
                 self.team_bounds[1, w] = misc[3 + TEAM_MAX + 1 + w]
@@ -522,7 +495,6 @@ class Engine:
             self.beam_intact[b] = intact
             self.beam_broken_at[b] = ti.math.nan
             self.beam_broken_step[b] = -1
-            self.beam_apart_until[b] = -ti.math.inf
         for k in range(self.sample_broken.shape[0]):
             self.sample_broken[k] = 0
             self.sample_bad[k] = 0
@@ -609,13 +581,6 @@ class Engine:
         separates the passes (Taichi's pool wakes a sleeping thread in ~1 ms here, which
         is what a launch per pass would cost). A thread waits at most ~2**31 spins, then
         flags the launch as stuck and stops stepping.
-
-        A broken beam's polygons whose bound (:meth:`gap_reach`) finds them apart by a
-        margin stay apart until they have moved enough to close it: every polygon sums up
-        how far it moves (:meth:`advance_polygon`), and a beam's bound is evaluated again
-        only once its polygons' sums allow it to have reached zero
-        (:meth:`contact_force`). The contacts are the same as with the bound evaluated
-        every step, so the results are too.
         """
         T = ti.static(self.team)
         for t in range(T * ti.static(TEAM_SPREAD)):
@@ -626,7 +591,6 @@ class Engine:
                 P, Q, buf, lab = self.contact_scratch()
                 for p in range(p_lo, p_hi):
                     self.predict_polygon(p)
-                    self.polygon_moved[p] = ti.Vector([0.0, 0.0], ti.f64)
                 ok = self.team_barrier()
                 k = 0
                 while k < count and ok:
@@ -635,13 +599,12 @@ class Engine:
                     eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
                     crit = ti.cast(0.0, self.max_criterion.dtype)
                     for b in range(b_lo, b_hi):
-                        crit = ti.max(crit, self.beam_step(b, k > 0, n, eps, eps_prev, P, Q, buf, lab,
-                                                           k == 0, True))
+                        crit = ti.max(crit, self.beam_step(b, k > 0, n, eps, eps_prev, P, Q, buf, lab))
                     ti.atomic_max(self.max_criterion[None], crit)
                     ok = self.team_barrier()
                     if ok:
                         for p in range(p_lo, p_hi):
-                            self.advance_polygon(p, k + 1 < count, True)
+                            self.advance_polygon(p, k + 1 < count)
                         ok = self.team_barrier()
                     k += 1
                 if ok:                             # breaking check of the last step
@@ -707,24 +670,24 @@ class Engine:
         hi = ti.min(lo + ti.static(WAVE_BLOCK), self.size[0])
         crit = ti.cast(0.0, self.max_criterion.dtype)
         for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
-            crit = ti.max(crit, self.beam_step(b, m > 0, n, eps, eps_prev, P, Q, buf, lab, True, False))
+            crit = ti.max(crit, self.beam_step(b, m > 0, n, eps, eps_prev, P, Q, buf, lab))
         for p in range(lo, hi):
-            self.advance_polygon(p, m + 1 < count, False)
+            self.advance_polygon(p, m + 1 < count)
         return crit
 
     @ti.func
     def beam_step(self, b, check_prev, n, eps, eps_prev, P: ti.template(), Q: ti.template(),
-                  buf: ti.template(), lab: ti.template(), fresh, track: ti.template()):
+                  buf: ti.template(), lab: ti.template()):
         """The one-launch kernels' beam work of step n: the breaking check of step n - 1
         (when ``check_prev``; from q_corrected), then the beam's force, or its contact
-        once broken (P, Q, buf, lab: :meth:`contact_scratch`; fresh, track: see
-        :meth:`contact_force`). Returns the check's criterion (0 without one)."""
+        once broken (P, Q, buf, lab: :meth:`contact_scratch`). Returns the check's
+        criterion (0 without one)."""
         crit = ti.cast(0.0, self.max_criterion.dtype)
         if check_prev:
             crit = self.check_beam(b, eps_prev, n - 1)
         self.beam_force(b, eps)                    # intact beams (zero for broken ones)
         if ti.static(self.contacts):
-            self.contact_force(b, P, Q, buf, lab, fresh, track)   # broken beams
+            self.contact_force(b, P, Q, buf, lab)   # broken beams
         return crit
 
     @ti.func
@@ -737,25 +700,13 @@ class Engine:
         ti.atomic_max(self.max_criterion[None], crit)
 
     @ti.func
-    def advance_polygon(self, p, predict_next, track: ti.template()):
+    def advance_polygon(self, p, predict_next):
         """The team kernel's polygon work of a step: gather, correct, keep the corrected
-        position for the breaking check, predict the next step (when there is one). With
-        ``track``, add how far the prediction moved p from this step's to polygon_moved
-        (widened by a millionth against rounding; infinite where p turns past 1 rad, as
-        then the contacts' bounds no longer hold, and the run is flagged as unstable at
-        the chunk's end)."""
-        before = self.q[0][p]
+        position for the breaking check, predict the next step (when there is one)."""
         self.integrate_polygon(p, self.gather_polygon(p))
         self.q_corrected[p] = self.q[0][p]
         if predict_next:
             self.predict_polygon(p)
-            if ti.static(track):
-                after = self.q[0][p]
-                step = ti.Vector([ti.f64(ti.abs(after[0] - before[0]) + ti.abs(after[1] - before[1])),
-                                  ti.f64(ti.abs(after[2] - before[2]))]) * (1.0 + 1e-6)
-                if ti.max(ti.abs(before[2]), ti.abs(after[2])) > 1.0:
-                    step[0] = ti.math.inf
-                self.polygon_moved[p] = self.polygon_moved[p] + step
 
     @ti.func
     def team_range(self, w, what: ti.template()):
@@ -802,7 +753,7 @@ class Engine:
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
             P, Q, buf, lab = self.contact_scratch()
-            self.contact_force(b, P, Q, buf, lab, True, False)
+            self.contact_force(b, P, Q, buf, lab)
 
     @ti.kernel
     def gather_forces(self):
@@ -888,6 +839,12 @@ class Engine:
         return w, nv, c
 
     @ti.func
+    def may_touch(self, b):
+        """False when polygons i and j are surely apart (see :meth:`gap_reach`): skips the
+        exact overlap for open cracks."""
+        return self.gap_reach(b) >= 0.0
+
+    @ti.func
     def gap_reach(self, b):
         """An upper bound of how far polygon i reaches past polygon j along n, the rest
         normal of their shared edge (from i to j) [cm]; negative: surely apart.
@@ -914,36 +871,14 @@ class Engine:
                 - (qj[0] * n[0] + qj[1] * n[1]) - behind_j)
 
     @ti.func
-    def contact_force(self, b, P: ti.template(), Q: ti.template(), buf: ti.template(), lab: ti.template(),
-                      fresh, track: ti.template()):
+    def contact_force(self, b, P: ti.template(), Q: ti.template(), buf: ti.template(), lab: ti.template()):
         """Contact of the two polygons of a broken beam (MODEL §3), zero when apart (P, Q,
-        buf, lab: :meth:`contact_scratch`).
-
-        With ``track`` (the team kernel), the bound :meth:`gap_reach` r is evaluated only
-        when ``fresh`` (a launch's first step) or once ``moved`` reaches
-        ``beam_apart_until``: moved = U_i + U_j + K (Phi_i + Phi_j) bounds how much r can
-        have changed since the launch began (U, Phi: the polygons' polygon_moved; a
-        translation moves r by at most its length, a turn by at most K = apart_k times
-        it). An evaluation sets beam_apart_until to moved - r - apart_slack where r <
-        -apart_slack (surely apart until then), else to moved (evaluated next step)."""
+        buf, lab: :meth:`contact_scratch`)."""
         if not self.beam_intact[b]:
             f_i = ti.Vector([0.0, 0.0, 0.0])
             f_j = ti.Vector([0.0, 0.0, 0.0])
-            evaluate = True
-            moved = ti.f64(0.0)
-            if ti.static(track):
-                m_i, m_j = self.polygon_moved[self.beam_i[b]], self.polygon_moved[self.beam_j[b]]
-                moved = m_i[0] + m_j[0] + self.apart_k[None] * (m_i[1] + m_j[1])
-                evaluate = fresh or not (moved < self.beam_apart_until[b])
-            if evaluate:
-                r = self.gap_reach(b)
-                if r >= 0.0:
-                    f_i, f_j = self.overlap_force(b, P, Q, buf, lab)
-                if ti.static(track):
-                    until = moved
-                    if r < -self.apart_slack:
-                        until = moved - ti.f64(r) - self.apart_slack
-                    self.beam_apart_until[b] = until
+            if self.may_touch(b):
+                f_i, f_j = self.overlap_force(b, P, Q, buf, lab)
             self.slot_force[self.beam_slot_i[b]] = f_i
             self.slot_force[self.beam_slot_j[b]] = f_j
 
@@ -1087,7 +1022,6 @@ class Engine:
                                       self.beam_inv_theta_th[b], self.tension_only)
             if crit >= 1.0:
                 self.beam_intact[b] = 0
-                self.beam_apart_until[b] = -ti.math.inf     # its bound not evaluated yet
                 self.beam_broken_at[b] = eps
                 self.beam_broken_step[b] = n
                 ti.atomic_add(self.sample_broken[self.beam_sample[b]], 1)
