@@ -412,6 +412,37 @@ def test_taichi_forces_equal_numpy_reference_f64(layer10):
         assert rel_err(c["Fb"][b], c["Fb_ref"][b]) <= 1e-12
 
 
+def test_an_engine_loads_and_resets_its_fields_as_the_model_holds_them(layer10):
+    """Engine._upload puts the static layer into the fields by one kernel (tables of
+    columns) and Engine.reset the state: every field equals the model's array, padded
+    with zeros to its capacity, in its precision; the state is at rest, every beam
+    intact, no break. Also for a layer without beams (one polygon), which steps."""
+    e = layer10["engine"]
+    m = e._store
+    e.reset()
+    for _, reals, ints in Engine.UPLOAD:
+        for name in reals + ints:
+            f = getattr(e, name)
+            got = f.to_numpy()
+            want = Engine.first_beams(m) if name == "polygon_first_beam" else np.asarray(getattr(m, name))
+            assert got.shape[0] >= len(want), name
+            np.testing.assert_array_equal(got[:len(want)], want.astype(got.dtype), err_msg=name)
+            assert not np.any(got[len(want):]), name
+    assert e.size.to_numpy().tolist() == [m.n_polygons, m.n_beams]
+    for f in e.q + [e.polygon_force, e.slot_force, e.q_corrected]:
+        assert not np.any(f.to_numpy())
+    assert np.all(e.beam_intact.to_numpy() == 1) and np.all(np.isnan(e.beam_broken_at.to_numpy()))
+    assert np.all(e.beam_broken_step.to_numpy() == -1) and not np.any(e.sample_broken.to_numpy())
+    lone = voronoi_lattice(np.array([[0.5, 0.5]]), 1)
+    assert (lone.n_polygons, lone.n_beams) == (1, 0)
+    p = Params()
+    et, tt = draw_thresholds(0, p)
+    e1 = Engine(assemble([SampleSpec(p, lone, et, tt)]), p.dt)
+    assert e1.beam_intact.to_numpy().tolist() == [0]      # no beam: its one padded slot is not a beam
+    e1.advance(0, 5, 1e-6, 0.0)
+    assert not np.any(e1.q[0].to_numpy())
+
+
 F32_SCRIPT = r"""
 import importlib.util, json, sys
 import numpy as np

@@ -417,15 +417,14 @@ class Engine:
             for names, dtype in ((reals, np.float64), (ints, np.int32)):
                 fields = [getattr(self, name) for name in names]
                 length = fields[0].shape[0] if fields else 1
-                cols = [np.asarray(first if name == "polygon_first_beam" else getattr(m, name), dtype)
-                        for name in names]
-                cols = [c.reshape(len(c), -1) for c in cols]
-                table = np.zeros((length, max(1, sum(c.shape[1] for c in cols))), dtype)
+                widths = [f.n if isinstance(f, ti.MatrixField) else 0 for f in fields]   # 0: scalar
+                table = np.zeros((length, max(1, sum(max(w, 1) for w in widths))), dtype)
                 col, entry = 0, []
-                for f, c in zip(fields, cols):
-                    table[:len(c), col:col + c.shape[1]] = c
-                    entry.append((f, col, c.shape[1] if isinstance(f, ti.MatrixField) else 0))
-                    col += c.shape[1]
+                for name, f, w in zip(names, fields, widths):
+                    c = np.asarray(first if name == "polygon_first_beam" else getattr(m, name), dtype)
+                    table[:len(c), col:col + max(w, 1)] = c.reshape(len(c), max(w, 1))
+                    entry.append((f, col, w))
+                    col += max(w, 1)
                 arrays.append(table)
                 spec.append(tuple(entry))
         misc = np.concatenate([[self.n_polygons, self.n_beams, lag], bounds.ravel()]).astype(np.int32)
