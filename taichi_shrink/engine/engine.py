@@ -438,14 +438,8 @@ class Engine:
         """The fields of :attr:`UPLOAD` from its tables a0 ... a7 (real, integer by turns;
         rows: elements, columns: the fields' components side by side, as _upload_spec
         says), size, wave_lag and team_bounds from ``misc``."""
-        self._scatter(a0, ti.static(self._upload_spec[0]))
-        self._scatter(a1, ti.static(self._upload_spec[1]))
-        self._scatter(a2, ti.static(self._upload_spec[2]))
-        self._scatter(a3, ti.static(self._upload_spec[3]))
-        self._scatter(a4, ti.static(self._upload_spec[4]))
-        self._scatter(a5, ti.static(self._upload_spec[5]))
-        self._scatter(a6, ti.static(self._upload_spec[6]))
-        self._scatter(a7, ti.static(self._upload_spec[7]))
+        for a, spec in ti.static(zip((a0, a1, a2, a3, a4, a5, a6, a7), self._upload_spec)):
+            self._scatter(a, spec)
         ti.loop_config(serialize=True)
         for _ in range(1):
             self.size[0] = misc[0]
@@ -751,8 +745,9 @@ class Engine:
         """Repulsion between polygons whose beam has broken (MODEL §3)."""
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
-            P, Q, buf, lab = self.contact_scratch()
-            self.contact_force(b, P, Q, buf, lab)
+            if not self.beam_intact[b]:            # a work space only for a broken beam's contact
+                P, Q, buf, lab = self.contact_scratch()
+                self.contact_force(b, P, Q, buf, lab)
 
     @ti.kernel
     def gather_forces(self):
@@ -936,7 +931,6 @@ class Engine:
         crack: the whole clip's first edge would empty i), and else clipped whole. The
         two clips are one loop over ``whole``, so that Taichi compiles the clip once per
         kernel: two inlined clips made it compile several times slower."""
-        i, j = self.beam_i[b], self.beam_j[b]
         f_i = ti.Vector([0.0, 0.0, 0.0])
         f_j = ti.Vector([0.0, 0.0, 0.0])
         area = 0.0
