@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def recorded(n0, count, inc, base):
         before = int(e.broken_counts().sum())
+        e.exact_criterion = True                 # the largest criterion, not a bound of it
         advance(n0, count, inc, base)
         rows.append((base + (n0 + count) * inc, count, e.take_max_criterion(),
                      int(e.broken_counts().sum()) - before))

@@ -311,6 +311,7 @@ class Simulation:
                 targets.append(first_step(rs.next_ckpt))
             n_to = max(min(targets), self.n + 1)
             base, inc, fast = rs.seg
+            self.engine.exact_criterion = fast      # the fast stage ends on the largest criterion
             self.engine.advance(self.n, n_to - self.n, inc, base)
             self.n = n_to
             self.strain = base + self.n * inc

@@ -663,6 +663,78 @@ def test_beam_breaks_when_its_criterion_reaches_one(layer10):
     e.reset()
 
 
+def _beam_state(layer, b, qi, qj, eps):
+    """Beam b's chord d, ell, l and Theta^i, Theta^j (MODEL §2) for the states qi, qj of
+    its polygons at imposed strain eps, from numpy's arctan2."""
+    d0 = layer.d0[b]
+    d = d0 + qj[:2] - qi[:2]
+    alpha = ref._wrap(np.arctan2(d[1], d[0]) - np.arctan2(d0[1], d0[0]))
+    return d, float(np.hypot(*d)), layer.l0[b] * (1.0 - eps), qi[2] - alpha, qj[2] - alpha
+
+
+def _moved_criterion(layer, q, eps, b, du_i, du_j, t_i, t_j, d_len):
+    """The criterion (MODEL §4, tension only) of beam b after polygon i moved by du_i and
+    turned by t_i, j by du_j and t_j, and its natural length shrank by d_len more [cm]."""
+    qi, qj = q[layer.bi[b]].copy(), q[layer.bj[b]].copy()
+    qi[:2] += du_i
+    qj[:2] += du_j
+    qi[2] += t_i
+    qj[2] += t_j
+    _, ell, l, th_i, th_j = _beam_state(layer, b, qi, qj, eps + d_len / layer.l0[b])
+    eps_b = max((ell - l) / l, 0.0)
+    return (eps_b / layer.eps_th[b]) ** 2 + max(abs(th_i), abs(th_j)) / layer.theta_th[b]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_beam_moved_within_its_check_allowance_holds(layer10, seed):
+    """The allowance of the one-launch kernels' breaking check (physics.check_allowance):
+    on a random deformed L = 10 layer, for every intact beam below its threshold, moves
+    that spend the allowance W [cm] (the path S_i + S_j of the two polygons, |du_x| +
+    |du_y| each, plus arm times their turns, plus the shrinkage l0 d_eps of the natural
+    length) in the directions that raise the criterion most (the ends pulled apart along
+    the chord, the chord turned, the polygons turned away from it) and in random ones
+    leave the reference criterion below 1; a broken-to-be beam (criterion >= 1) has none;
+    and the allowance is not vanishingly small: far from the threshold it is at least a
+    tenth of the pure stretch that breaks the beam."""
+    e, layer = layer10["engine"], layer10["layer"]
+    rng = np.random.default_rng(seed)
+    eps = 0.018
+    q0 = rng.uniform(-2e-3, 2e-3, (layer.n, 3)) * layer.free[:, None]
+    q0[:, 2] *= 10.0                                     # turns of up to 0.02 rad: Theta up to ~Theta_th
+    e.reset()
+    e.set_q(q0)
+    arm = 0.8
+    W = e.check_allowances(eps, arm)
+    crit = ref.criterion(layer, q0, eps)
+    assert (crit < 1).sum() > 100 and (crit >= 1).sum() > 0 and (crit > 0.8).sum() > 5
+    assert np.all(W[crit >= 1.0] == 0.0) and np.all(W >= 0.0)
+    n0 = layer.d0 / np.linalg.norm(layer.d0, axis=1)[:, None]
+    worst = 0.0
+    for b in np.nonzero(W > 0)[0]:
+        d, ell, l, th_i, th_j = _beam_state(layer, b, q0[layer.bi[b]], q0[layer.bj[b]], eps)
+        n = d / ell
+        t = np.array([-n[1], n[0]])
+        sg_i = 1.0 if th_i >= 0 else -1.0
+        sg_j = 1.0 if th_j >= 0 else -1.0
+        w = W[b]
+        for split in np.concatenate([np.eye(5), rng.dirichlet(np.ones(5), 12)]):
+            s_i, s_j, turn_i, turn_j, d_len = w * split
+            for dir_i, dir_j in ((-n, n), (t * sg_i, -t * sg_i), (-t * sg_j, t * sg_j),
+                                 tuple(rng.normal(size=(2, 2)))):
+                du_i = s_i * dir_i / np.abs(dir_i).sum()           # |du|_1 = s
+                du_j = s_j * dir_j / np.abs(dir_j).sum()
+                c = _moved_criterion(layer, q0, eps, b, du_i, du_j, sg_i * turn_i / arm, sg_j * turn_j / arm, d_len)
+                worst = max(worst, c)
+                assert c < 1.0, (b, crit[b], w, split)
+        if crit[b] < 0.5:
+            # the pure stretch along the chord that brings the criterion to 1
+            theta = max(abs(th_i), abs(th_j)) / layer.theta_th[b]
+            stretch = l * (1.0 + layer.eps_th[b] * math.sqrt(max(1.0 - theta, 0.0))) - ell
+            assert w >= 0.1 * min(stretch, 0.01 * l), (b, crit[b], w, stretch)
+    assert worst > 0.5                                  # the moves did push criteria up
+    e.reset()
+
+
 def test_thresholds_uniform_on_their_intervals():
     """eps_th and Theta_th independent and uniform on mean (1 -+ delta) (Kolmogorov–Smirnov)."""
     for seed in (0, 5):

@@ -218,6 +218,37 @@ def test_team_kernel_agrees_exactly_with_the_straightforward_step(ti_f64):
                                       straight.data.history["kinetic_energy"])
 
 
+@pytest.mark.parametrize("tension_only", [True, False])
+def test_skipped_breaking_checks_break_the_same_beams_under_a_sudden_strain(ti_f64, tension_only):
+    """The one-launch kernels judge a beam only once it has travelled past its allowance
+    (Engine.beam_step, physics.check_allowance). Under a sudden strain of 0.8 eps_th
+    (waves run through the layer and beams break for hundreds of steps, the bench's
+    state) the team kernel, with its checks skipped, with every check evaluated
+    (exact_criterion) and the straightforward step break the same beams at the same
+    steps, bit for bit, in f64, with and without tension_only; and most checks were
+    skipped (most intact beams have an allowance left at the end)."""
+    from taichi_shrink.simulation import Simulation
+    ts.init(arch="cpu", threads=2, precision="f64", force=True)
+    p = Params(L=12, delta=0.6, seed=5, tension_only=tension_only)
+    eps = 0.8 * p.eps_th
+    runs = {}
+    for name, serial, exact in (("straight", False, False), ("skipped", True, False), ("exact", True, True)):
+        e = Simulation([p], serial=serial, team=2).engine
+        e.exact_criterion = exact
+        for k in range(4):
+            e.advance(150 * k, 150, 0.0, eps)
+        runs[name] = e.broken()
+        if name == "skipped":
+            intact = np.asarray(e.beam_intact.to_numpy()[:e.n_beams], bool)
+            limits = e.beam_check_limit.to_numpy()[:e.n_beams]
+            assert (limits[intact] > -1e300).mean() > 0.5
+    at, step = runs["straight"]
+    assert 20 < (step >= 0).sum() < 0.9 * len(step) and len(np.unique(step[step >= 0])) > 10
+    for name in ("skipped", "exact"):
+        np.testing.assert_array_equal(runs[name][0], at)
+        np.testing.assert_array_equal(runs[name][1], step)
+
+
 _F32_SCRIPT = """
 import json, numpy as np, taichi_shrink as ts
 ts.init(precision="f32", threads=2)

@@ -23,6 +23,9 @@ a spin barrier; for large layers (:meth:`Engine.wave_plan`) the *wavefront kerne
 (:meth:`Engine._advance_wave`), which sweeps several steps through the layer together;
 for it the fields store the polygons and beams by levels (:mod:`.order`: a shorter lag),
 while everything the engine reads in and gives out stays in the model's order.
+The one-launch kernels skip the breaking check of a beam that surely holds: one that has
+not travelled its allowance since it was last judged (:meth:`Engine.beam_step`,
+:func:`~.physics.check_allowance`), so they judge 1–2 % of the intact beams at a step.
 All give the same numbers bit for bit (tested).
 """
 
@@ -38,7 +41,7 @@ from .layout import StaggeredFields
 from .model import Model
 from .order import level_order, reach, storage_model
 from .physics import (MAX_CLIP, MAX_VERTS, WINDOW, beam_kinematics, breaking_criterion, clip_overlap,
-                      cross2, rotate, timoshenko_beam)
+                      check_allowance, cross2, rotate, timoshenko_beam)
 
 __all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth", "wave_min_bytes"]
 
@@ -166,6 +169,13 @@ class Engine:
                              f"{', '.join(self.STORAGES)}")
         self.storage = storage
         real = real_dtype()
+        #: the unit roundoff of the float type (:func:`~.physics.check_allowance`)
+        self.roundoff = 2.0 ** -53 if real == ti.f64 else 2.0 ** -24
+        #: True: every breaking check of the one-launch kernels evaluates the criterion,
+        #: so that max_criterion is the largest criterion; False (the default): they skip
+        #: the beams that surely hold (:meth:`beam_step`), and max_criterion is the largest
+        #: of those evaluated. Breaking is the same either way, bit for bit
+        self.exact_criterion = False
         self.model = model
         self.dt = float(dt)
         self.inv_dt = 1.0 / self.dt
@@ -231,7 +241,14 @@ class Engine:
         self.beam_broken_step = field(ti.i32, Bc)
         self.sample_broken = field(ti.i32, S)
         self.sample_bad = field(ti.i32, S)
-        self.max_criterion = field(real, ())   #: largest criterion of an intact beam since reset
+        #: largest criterion of an intact beam since reset (of those evaluated: exact_criterion)
+        self.max_criterion = field(real, ())
+        #: (N,) f64 [cm], the path polygon p has travelled since reset, |du_x| + |du_y| +
+        #: arm |dphi| summed over the steps of the one-launch kernels, rounded up
+        self.polygon_odometer = field(ti.f64, N)
+        #: (B,) f64 [cm], a beam surely holds while odometer[i] + odometer[j] + l0 eps stays
+        #: at most this (:meth:`judge_beam`; -1e300: judge it at every step)
+        self.beam_check_limit = field(ti.f64, Bc)
         #: (N,) vec3, q[0] after the corrector of the last step, kept for the breaking
         #: check that the team kernel runs one pass later (see _advance_team)
         self.q_corrected = field(vec3, N)
@@ -316,6 +333,8 @@ class Engine:
                              f"fit this engine's fields (polygons, beam and vertex capacity, samples: "
                              f"{self._shape})")
         self.model = model
+        #: [cm] the length that weighs a polygon's turn in its odometer: the mean rest length
+        self.turn_arm = float(np.mean(model.beam_l0)) if B else 1.0
         self.n_beams = B
         self.n_polygons = N
         # the order the fields store the polygons and beams in: the model's, or, where the
@@ -482,12 +501,14 @@ class Engine:
                 self.q[k][p] = ti.Vector([0.0, 0.0, 0.0])
             self.polygon_force[p] = ti.Vector([0.0, 0.0, 0.0])
             self.q_corrected[p] = ti.Vector([0.0, 0.0, 0.0])
+            self.polygon_odometer[p] = 0.0
         for k in range(self.slot_force.shape[0]):
             self.slot_force[k] = ti.Vector([0.0, 0.0, 0.0])
         for b in range(self.beam_intact.shape[0]):
             self.beam_intact[b] = intact
             self.beam_broken_at[b] = ti.math.nan
             self.beam_broken_step[b] = -1
+            self.beam_check_limit[b] = -1e300
         for k in range(self.sample_broken.shape[0]):
             self.sample_broken[k] = 0
             self.sample_bad[k] = 0
@@ -522,7 +543,7 @@ class Engine:
             kernel = self._advance_wave if self.wave else self._advance_team
             wall, cpu = time.perf_counter(), time.process_time()
             self.team_arrived[None] = 0
-            kernel(n0, count, eps_per_step, eps_base)
+            kernel(n0, count, eps_per_step, eps_base, int(self.exact_criterion), self.turn_arm)
             if self.team_stuck[None]:
                 self.team_stuck[None] = 0
                 raise RuntimeError(
@@ -560,7 +581,8 @@ class Engine:
                         "or set threads (--threads) to the cores a run can have", self.team, got, wall)
 
     @ti.kernel
-    def _advance_team(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
+    def _advance_team(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64, exact: ti.i32,
+                      arm: ti.f64):
         """``count`` time steps in one launch, by a team of T threads that share every pass
         (T = 1: plainly serial).
 
@@ -568,7 +590,10 @@ class Engine:
         check of step n-1 runs in the beam pass of step n, just before that beam's force
         (from q_corrected, the corrected positions of step n-1), and the prediction of
         step n+1 right after each polygon's corrector. Every element is computed by the
-        same functions, from the same values, as in :meth:`step`.
+        same functions, from the same values, as in :meth:`step`; the breaking check
+        skips the beams that surely hold (:meth:`beam_step`; all are judged at the first
+        check of a launch, and at every check where ``exact``), which breaks the same
+        beams. ``arm`` [cm] weighs a turn in the polygons' odometers.
 
         Each team thread owns a fixed range of polygons and of beams; a spin barrier
         separates the passes (Taichi's pool wakes a sleeping thread in ~1 ms here, which
@@ -592,19 +617,21 @@ class Engine:
                     eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
                     crit = ti.cast(0.0, self.max_criterion.dtype)
                     for b in range(b_lo, b_hi):
-                        crit = ti.max(crit, self.beam_step(b, k > 0, n, eps, eps_prev, P, Q, buf, lab))
+                        crit = ti.max(crit, self.beam_step(b, k > 0, exact or k == 1, n, eps, eps_prev, arm,
+                                                           P, Q, buf, lab))
                     ti.atomic_max(self.max_criterion[None], crit)
                     ok = self.team_barrier()
                     if ok:
                         for p in range(p_lo, p_hi):
-                            self.advance_polygon(p, k + 1 < count)
+                            self.advance_polygon(p, k + 1 < count, arm)
                         ok = self.team_barrier()
                     k += 1
                 if ok:                             # breaking check of the last step
                     self.check_last_step(b_lo, b_hi, n0 + count, eps_per_step, eps_base)
 
     @ti.kernel
-    def _advance_wave(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64):
+    def _advance_wave(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64, exact: ti.i32,
+                      arm: ti.f64):
         """``count`` time steps in one launch, swept through the layer as a wavefront of
         D = :attr:`wave_depth` steps: while step n works on block c (of WAVE_BLOCK
         polygons), step n - 1 works on block c + g, step n - 2 on c + 2 g, ... (g:
@@ -643,7 +670,7 @@ class Engine:
                             c = (pos - s * g) % blocks               # at block c
                             if m < count:
                                 crit = ti.max(crit, self.advance_block(c, m, n0, count, eps_per_step,
-                                                                       eps_base, P, Q, buf, lab))
+                                                                       eps_base, exact, arm, P, Q, buf, lab))
                     ok = self.team_barrier()
                     pos += 1
                 ti.atomic_max(self.max_criterion[None], crit)
@@ -651,8 +678,8 @@ class Engine:
                     self.check_last_step(b_lo, b_hi, n0 + count, eps_per_step, eps_base)
 
     @ti.func
-    def advance_block(self, c, m, n0, count, eps_per_step, eps_base, P: ti.template(), Q: ti.template(),
-                      buf: ti.template(), lab: ti.template()):
+    def advance_block(self, c, m, n0, count, eps_per_step, eps_base, exact, arm, P: ti.template(),
+                      Q: ti.template(), buf: ti.template(), lab: ti.template()):
         """Step n0 + 1 + m of the wavefront kernel on block c: its own beams, then its
         polygons (P, Q, buf, lab: :meth:`contact_scratch`). Returns the largest breaking
         criterion of the step before."""
@@ -663,22 +690,41 @@ class Engine:
         hi = ti.min(lo + ti.static(WAVE_BLOCK), self.size[0])
         crit = ti.cast(0.0, self.max_criterion.dtype)
         for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
-            crit = ti.max(crit, self.beam_step(b, m > 0, n, eps, eps_prev, P, Q, buf, lab))
+            crit = ti.max(crit, self.beam_step(b, m > 0, exact or m == 1, n, eps, eps_prev, arm, P, Q,
+                                               buf, lab))
         for p in range(lo, hi):
-            self.advance_polygon(p, m + 1 < count)
+            self.advance_polygon(p, m + 1 < count, arm)
         return crit
 
     @ti.func
-    def beam_step(self, b, check_prev, n, eps, eps_prev, P: ti.template(), Q: ti.template(),
+    def beam_step(self, b, check_prev, judge_all, n, eps, eps_prev, arm, P: ti.template(), Q: ti.template(),
                   buf: ti.template(), lab: ti.template()):
         """The one-launch kernels' beam work of step n: the breaking check of step n - 1
         (when ``check_prev``; from q_corrected), then the beam's force, or its contact
         once broken (P, Q, buf, lab: :meth:`contact_scratch`). Returns the check's
-        criterion (0 without one)."""
+        criterion (0 without one, or where it was skipped).
+
+        The check judges a beam (:meth:`judge_beam`) where ``judge_all`` (every beam: the
+        first check of a launch, or all checks with exact_criterion) or where it has
+        travelled past its allowance since it was last judged (beam_check_limit); the
+        others surely hold, and are skipped. A beam that breaks carries its contact in the
+        same step, as it would with a check run before the force."""
         crit = ti.cast(0.0, self.max_criterion.dtype)
-        if check_prev:
-            crit = self.check_beam(b, eps_prev, n - 1)
-        self.beam_force(b, eps)                    # intact beams (zero for broken ones)
+        f_i = ti.Vector([0.0, 0.0, 0.0])
+        f_j = ti.Vector([0.0, 0.0, 0.0])
+        if self.beam_intact[b]:
+            i, j = self.beam_i[b], self.beam_j[b]
+            if check_prev:
+                travel = self.polygon_odometer[i] + self.polygon_odometer[j] + self.beam_l0[b] * eps_prev
+                if judge_all or travel > self.beam_check_limit[b]:
+                    crit = self.judge_beam(b, eps_prev, n - 1, travel, arm)
+            if self.beam_intact[b]:
+                n_, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
+                                                         self.beam_l0[b], eps)
+                f_i, f_j = timoshenko_beam(n_, ell, l, th_i, th_j, self.beam_Db[b], self.beam_beta[b],
+                                           self.beam_d[b])
+        self.slot_force[self.beam_slot_i[b]] = f_i   # zero for a broken beam
+        self.slot_force[self.beam_slot_j[b]] = f_j
         if ti.static(self.contacts):
             self.contact_force(b, P, Q, buf, lab)   # broken beams
         return crit
@@ -693,11 +739,18 @@ class Engine:
         ti.atomic_max(self.max_criterion[None], crit)
 
     @ti.func
-    def advance_polygon(self, p, predict_next):
+    def advance_polygon(self, p, predict_next, arm):
         """The team kernel's polygon work of a step: gather, correct, keep the corrected
-        position for the breaking check, predict the next step (when there is one)."""
+        position for the breaking check and add the step's path to the odometer (``arm``
+        [cm] weighs the turn), predict the next step (when there is one)."""
         self.integrate_polygon(p, self.gather_polygon(p))
-        self.q_corrected[p] = self.q[0][p]
+        q = self.q[0][p]
+        dq = q - self.q_corrected[p]
+        path = ti.cast(ti.abs(dq[0]) + ti.abs(dq[1]) + ti.abs(dq[2]) * arm, ti.f64)
+        # rounded up, so that the sums are at least the exact ones
+        self.polygon_odometer[p] = (self.polygon_odometer[p] + path * ti.static(1.0 + 8.0 * self.roundoff)) \
+            * ti.static(1.0 + 4.0 * 2.0 ** -53)
+        self.q_corrected[p] = q
         if predict_next:
             self.predict_polygon(p)
 
@@ -1008,16 +1061,40 @@ class Engine:
         the criterion (0 for a broken beam)."""
         crit = ti.cast(0.0, self.max_criterion.dtype)
         if self.beam_intact[b]:
-            i, j = self.beam_i[b], self.beam_j[b]
-            _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q_corrected[i], self.q_corrected[j],
-                                                    self.beam_l0[b], eps)
-            crit = breaking_criterion(ell, l, th_i, th_j, self.beam_inv_eps_th2[b],
-                                      self.beam_inv_theta_th[b], self.tension_only)
-            if crit >= 1.0:
-                self.beam_intact[b] = 0
-                self.beam_broken_at[b] = eps
-                self.beam_broken_step[b] = n
-                ti.atomic_add(self.sample_broken[self.beam_sample[b]], 1)
+            crit, _, _, _, _ = self.judge(b, eps, n)
+        return crit
+
+    @ti.func
+    def judge(self, b, eps, n):
+        """The breaking check of intact beam b (:meth:`check_beam`); returns its criterion and
+        kinematics (ell, l, Theta^i, Theta^j)."""
+        i, j = self.beam_i[b], self.beam_j[b]
+        _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q_corrected[i], self.q_corrected[j],
+                                                self.beam_l0[b], eps)
+        crit = breaking_criterion(ell, l, th_i, th_j, self.beam_inv_eps_th2[b],
+                                  self.beam_inv_theta_th[b], self.tension_only)
+        if crit >= 1.0:
+            self.beam_intact[b] = 0
+            self.beam_broken_at[b] = eps
+            self.beam_broken_step[b] = n
+            ti.atomic_add(self.sample_broken[self.beam_sample[b]], 1)
+        return crit, ell, l, th_i, th_j
+
+    @ti.func
+    def judge_beam(self, b, eps, n, travel, arm):
+        """:meth:`check_beam` of intact beam b, which then, if it holds, may travel another
+        :func:`~.physics.check_allowance` before it must be judged again: its limit is
+        ``travel`` (odometer[i] + odometer[j] + l0 eps [cm]) plus that allowance, or
+        -1e300 where the allowance is within the rounding of the sums. Returns the
+        criterion."""
+        crit, ell, l, th_i, th_j = self.judge(b, eps, n)
+        limit = -1e300
+        if crit < 1.0:
+            w = ti.cast(check_allowance(ell, l, th_i, th_j, self.beam_inv_eps_th2[b], self.beam_inv_theta_th[b],
+                                        arm, self.tension_only, ti.static(self.roundoff)), ti.f64)
+            if w > 64.0 * 2.0 ** -53 * travel:
+                limit = travel + w
+        self.beam_check_limit[b] = limit
         return crit
 
     @ti.kernel
@@ -1158,6 +1235,25 @@ class Engine:
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
             out[b] = ti.cast(self.gap_reach(b), ti.f64)
+
+    def check_allowances(self, eps: float, arm: float | None = None) -> np.ndarray:
+        """(B,) :func:`~.physics.check_allowance` of every beam at the current positions
+        (q[0]) and strain ``eps`` [cm]; 0 for a broken beam. ``arm`` [cm]: what weighs a
+        turn (default: the one-launch kernels' :attr:`turn_arm`)."""
+        arm = self.turn_arm if arm is None else float(arm)
+        return self._per_beam(lambda out: self._check_allowances(out, float(eps), arm), np.float64)
+
+    @ti.kernel
+    def _check_allowances(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1), eps: ti.f64, arm: ti.f64):
+        ti.loop_config(serialize=self.serial)
+        for b in range(self.size[1]):
+            w = 0.0
+            if self.beam_intact[b]:
+                _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][self.beam_i[b]],
+                                                        self.q[0][self.beam_j[b]], self.beam_l0[b], eps)
+                w = check_allowance(ell, l, th_i, th_j, self.beam_inv_eps_th2[b], self.beam_inv_theta_th[b], arm,
+                                    self.tension_only, ti.static(self.roundoff))
+            out[b] = ti.cast(w, ti.f64)
 
     def contact_pieces(self) -> np.ndarray:
         """(B,) i32: what the pieces of each beam's two polygons around their shared edge

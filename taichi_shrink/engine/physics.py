@@ -86,6 +86,49 @@ def breaking_criterion(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, tens
     return e * e * inv_eps_th2 + ti.max(ti.abs(theta_i), ti.abs(theta_j)) * inv_theta_th
 
 
+#: an upper bound of pi / 2 in f32 and f64 (asin x <= (pi / 2) x on [0, 1])
+HALF_PI_UP = 1.5707964
+
+
+@ti.func
+def check_allowance(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, arm, tension_only: ti.template(),
+                    u: ti.template()):
+    """How far an intact beam can surely be moved without reaching its breaking threshold
+    (MODEL §4) [cm]: an allowance W such that the criterion stays below 1 while
+
+        S + D + arm (turn_i + turn_j) <= W,
+
+    S [cm] the path its two polygons' centroids have travelled since (|du_i| + |du_j|
+    summed over the steps), D = l0 (eps - eps_now) [cm] the shrinkage of its natural
+    length, turn_i, turn_j [rad] the angles its polygons have turned through, ``arm``
+    [cm] the length that weighs a turn. ell, l, theta_i, theta_j: its kinematics now
+    (:func:`beam_kinematics`).
+
+    The chord r_j - r_i moves by at most S, so ell - l grows by at most S + D <= W and
+    eps_b <= (x + W) / (0.99 l), with x = max(ell - l, 0) (tension only; |ell - l|
+    otherwise) and W <= l / 100; the chord turns by at most asin(S / ell) <= (pi / 2) W /
+    ell, so |Theta| <= max|Theta| + W / arm + (pi / 2) W / ell. The criterion is then at
+    most A (x + W)^2 + (max|Theta| + k W) / Theta_th, A = 1 / (0.99 l eps_th)^2,
+    k = 1 / arm + (pi / 2) / ell: below 1 for W below the root W* of that quadratic. The
+    allowance is W* / 2, which keeps the criterion at least g / 2 below 1, g = 1 - A x^2 -
+    max|Theta| / Theta_th; 0 where g is within a few tens of the unit roundoff ``u`` of
+    the float type times the criterion's rounding scale (then every step is judged)."""
+    a = inv_eps_th2 / (0.99 * l) ** 2
+    x = ell - l
+    if ti.static(tension_only):
+        x = ti.max(x, 0.0)
+    else:
+        x = ti.abs(x)
+    theta = ti.max(ti.abs(theta_i), ti.abs(theta_j))
+    g = 1.0 - a * x * x - theta * inv_theta_th
+    rounding = 64.0 * u * (ti.sqrt(inv_eps_th2) * (ell + l) / l + inv_theta_th * (1.0 + theta))
+    w = 0.0
+    if g > rounding:
+        beta = 2.0 * a * x + inv_theta_th * (1.0 / arm + HALF_PI_UP / ell)
+        w = ti.min(g / (beta + ti.sqrt(beta * beta + 4.0 * a * g)), 0.01 * l, 0.25 * ell)
+    return w
+
+
 @ti.func
 def rotate(v, phi):
     c, s = ti.cos(phi), ti.sin(phi)
