@@ -311,7 +311,9 @@ class Simulation:
                 targets.append(first_step(rs.next_ckpt))
             n_to = max(min(targets), self.n + 1)
             base, inc, fast = rs.seg
-            self.engine.exact_criterion = fast      # the fast stage ends on the largest criterion
+            # the fast stage ends once the largest criterion reaches elastic_below: no beam
+            # below it may be skipped
+            self.engine.surely_below = p0.elastic_below if fast else 1.0
             self.engine.advance(self.n, n_to - self.n, inc, base)
             self.n = n_to
             self.strain = base + self.n * inc

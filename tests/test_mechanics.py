@@ -685,17 +685,18 @@ def _moved_criterion(layer, q, eps, b, du_i, du_j, t_i, t_j, d_len):
     return (eps_b / layer.eps_th[b]) ** 2 + max(abs(th_i), abs(th_j)) / layer.theta_th[b]
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_beam_moved_within_its_check_allowance_holds(layer10, seed):
+@pytest.mark.parametrize("seed, below", [(0, 1.0), (1, 1.0), (2, 1.0), (3, 0.5)])
+def test_a_beam_moved_within_its_check_allowance_holds(layer10, seed, below):
     """The allowance of the one-launch kernels' breaking check (physics.check_allowance):
     on a random deformed L = 10 layer, for every intact beam below its threshold, moves
     that spend the allowance W [cm] (the path S_i + S_j of the two polygons, |du_x| +
     |du_y| each, plus arm times their turns, plus the shrinkage l0 d_eps of the natural
     length) in the directions that raise the criterion most (the ends pulled apart along
     the chord, the chord turned, the polygons turned away from it) and in random ones
-    leave the reference criterion below 1; a broken-to-be beam (criterion >= 1) has none;
-    and the allowance is not vanishingly small: far from the threshold it is at least a
-    tenth of the pure stretch that breaks the beam."""
+    leave the reference criterion below ``below`` (1: the breaking threshold; 0.5: the
+    fast-forward's watch); a beam at or above it has none; and the allowance is not
+    vanishingly small: far below it, it is at least a tenth of the pure stretch that
+    brings the criterion to ``below``."""
     e, layer = layer10["engine"], layer10["layer"]
     rng = np.random.default_rng(seed)
     eps = 0.018
@@ -704,10 +705,10 @@ def test_a_beam_moved_within_its_check_allowance_holds(layer10, seed):
     e.reset()
     e.set_q(q0)
     arm = 0.8
-    W = e.check_allowances(eps, arm)
+    W = e.check_allowances(eps, arm, below)
     crit = ref.criterion(layer, q0, eps)
-    assert (crit < 1).sum() > 100 and (crit >= 1).sum() > 0 and (crit > 0.8).sum() > 5
-    assert np.all(W[crit >= 1.0] == 0.0) and np.all(W >= 0.0)
+    assert (crit < below).sum() > 50 and (crit >= below).sum() > 0 and (crit > 0.8 * below).sum() > 5
+    assert np.all(W[crit >= below] == 0.0) and np.all(W >= 0.0)
     n0 = layer.d0 / np.linalg.norm(layer.d0, axis=1)[:, None]
     worst = 0.0
     for b in np.nonzero(W > 0)[0]:
@@ -725,13 +726,13 @@ def test_a_beam_moved_within_its_check_allowance_holds(layer10, seed):
                 du_j = s_j * dir_j / np.abs(dir_j).sum()
                 c = _moved_criterion(layer, q0, eps, b, du_i, du_j, sg_i * turn_i / arm, sg_j * turn_j / arm, d_len)
                 worst = max(worst, c)
-                assert c < 1.0, (b, crit[b], w, split)
-        if crit[b] < 0.5:
-            # the pure stretch along the chord that brings the criterion to 1
+                assert c < below, (b, crit[b], w, split)
+        if crit[b] < 0.5 * below:
+            # the pure stretch along the chord that brings the criterion to `below`
             theta = max(abs(th_i), abs(th_j)) / layer.theta_th[b]
-            stretch = l * (1.0 + layer.eps_th[b] * math.sqrt(max(1.0 - theta, 0.0))) - ell
+            stretch = l * (1.0 + layer.eps_th[b] * math.sqrt(max(below - theta, 0.0))) - ell
             assert w >= 0.1 * min(stretch, 0.01 * l), (b, crit[b], w, stretch)
-    assert worst > 0.5                                  # the moves did push criteria up
+    assert worst > 0.5 * below                          # the moves did push criteria up
     e.reset()
 
 

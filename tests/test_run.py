@@ -406,6 +406,29 @@ def test_fast_forwarded_elastic_stage_leaves_the_cracks_unchanged(ti_f64, delta)
     np.testing.assert_allclose(nb_fast, nb_slow, atol=0.01)
 
 
+def test_the_fast_forward_ends_at_the_same_step_with_checks_skipped(ti_f64):
+    """During the fast-forwarded elastic stage the one-launch kernels skip only beams whose
+    criterion surely stays below elastic_below (Engine.surely_below), so the stage ends at
+    the chunk where the largest criterion reaches it, as with every check evaluated
+    (Engine.exact_criterion): the same run, bit for bit (breaks, breaking steps, the
+    recorded history), on a fast-forward that ends before the first break."""
+    from taichi_shrink.simulation import Simulation
+    p = Params(L=10, until=0.03, delta=0.6, seed=2, strain_rate=1.0, elastic_speedup=10.0, elastic_below=0.3)
+    runs = []
+    for exact in (False, True):
+        sim = Simulation([p], serial=True)
+        sim.engine.exact_criterion = exact
+        runs.append(sim.run()[0])
+    slow = simulate(p.replace(elastic_speedup=1.0), serial=True)
+    assert runs[0].steps < slow.steps                       # the stage was fast-forwarded
+    for name in ("broken_step",):
+        np.testing.assert_array_equal(runs[0].data.beams[name], runs[1].data.beams[name])
+    np.testing.assert_array_equal(runs[0].broken_at, runs[1].broken_at)
+    assert runs[0].steps == runs[1].steps
+    for key in runs[1].data.history:
+        np.testing.assert_array_equal(runs[0].data.history[key], runs[1].data.history[key])
+
+
 def test_cache_sizes_as_sysfs_writes_them():
     from taichi_shrink.runtime import _kib, caches, l2_bytes
     assert [_kib(s) for s in ("32K", "512K", "32768K", "2M", "1G", "65536")] == \

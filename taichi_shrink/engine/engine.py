@@ -173,9 +173,14 @@ class Engine:
         self.roundoff = 2.0 ** -53 if real == ti.f64 else 2.0 ** -24
         #: True: every breaking check of the one-launch kernels evaluates the criterion,
         #: so that max_criterion is the largest criterion; False (the default): they skip
-        #: the beams that surely hold (:meth:`beam_step`), and max_criterion is the largest
-        #: of those evaluated. Breaking is the same either way, bit for bit
+        #: the beams whose criterion surely stays below ``surely_below`` (:meth:`beam_step`),
+        #: and max_criterion is the largest of those evaluated. Breaking is the same either
+        #: way, bit for bit
         self.exact_criterion = False
+        #: the criterion a skipped beam surely stays below: 1, the breaking threshold, or
+        #: less (at most 1), so that max_criterion reaches it exactly when the largest
+        #: criterion does (the fast-forward's elastic_below)
+        self.surely_below = 1.0
         self.model = model
         self.dt = float(dt)
         self.inv_dt = 1.0 / self.dt
@@ -543,7 +548,8 @@ class Engine:
             kernel = self._advance_wave if self.wave else self._advance_team
             wall, cpu = time.perf_counter(), time.process_time()
             self.team_arrived[None] = 0
-            kernel(n0, count, eps_per_step, eps_base, int(self.exact_criterion), self.turn_arm)
+            kernel(n0, count, eps_per_step, eps_base, int(self.exact_criterion), self.turn_arm,
+                   min(float(self.surely_below), 1.0))
             if self.team_stuck[None]:
                 self.team_stuck[None] = 0
                 raise RuntimeError(
@@ -582,7 +588,7 @@ class Engine:
 
     @ti.kernel
     def _advance_team(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64, exact: ti.i32,
-                      arm: ti.f64):
+                      arm: ti.f64, below: ti.f64):
         """``count`` time steps in one launch, by a team of T threads that share every pass
         (T = 1: plainly serial).
 
@@ -593,7 +599,8 @@ class Engine:
         same functions, from the same values, as in :meth:`step`; the breaking check
         skips the beams that surely hold (:meth:`beam_step`; all are judged at the first
         check of a launch, and at every check where ``exact``), which breaks the same
-        beams. ``arm`` [cm] weighs a turn in the polygons' odometers.
+        beams. ``arm`` [cm] weighs a turn in the polygons' odometers; a skipped beam's
+        criterion surely stays below ``below``.
 
         Each team thread owns a fixed range of polygons and of beams; a spin barrier
         separates the passes (Taichi's pool wakes a sleeping thread in ~1 ms here, which
@@ -617,8 +624,8 @@ class Engine:
                     eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
                     crit = ti.cast(0.0, self.max_criterion.dtype)
                     for b in range(b_lo, b_hi):
-                        crit = ti.max(crit, self.beam_step(b, k > 0, exact or k == 1, n, eps, eps_prev, arm,
-                                                           P, Q, buf, lab))
+                        crit = ti.max(crit, self.beam_step(b, k > 0, 2 * exact + ti.cast(k == 1, ti.i32), n, eps,
+                                                           eps_prev, arm, below, P, Q, buf, lab))
                     ti.atomic_max(self.max_criterion[None], crit)
                     ok = self.team_barrier()
                     if ok:
@@ -631,7 +638,7 @@ class Engine:
 
     @ti.kernel
     def _advance_wave(self, n0: ti.i32, count: ti.i32, eps_per_step: ti.f64, eps_base: ti.f64, exact: ti.i32,
-                      arm: ti.f64):
+                      arm: ti.f64, below: ti.f64):
         """``count`` time steps in one launch, swept through the layer as a wavefront of
         D = :attr:`wave_depth` steps: while step n works on block c (of WAVE_BLOCK
         polygons), step n - 1 works on block c + g, step n - 2 on c + 2 g, ... (g:
@@ -670,7 +677,8 @@ class Engine:
                             c = (pos - s * g) % blocks               # at block c
                             if m < count:
                                 crit = ti.max(crit, self.advance_block(c, m, n0, count, eps_per_step,
-                                                                       eps_base, exact, arm, P, Q, buf, lab))
+                                                                       eps_base, exact, arm, below, P, Q, buf,
+                                                                       lab))
                     ok = self.team_barrier()
                     pos += 1
                 ti.atomic_max(self.max_criterion[None], crit)
@@ -678,7 +686,7 @@ class Engine:
                     self.check_last_step(b_lo, b_hi, n0 + count, eps_per_step, eps_base)
 
     @ti.func
-    def advance_block(self, c, m, n0, count, eps_per_step, eps_base, exact, arm, P: ti.template(),
+    def advance_block(self, c, m, n0, count, eps_per_step, eps_base, exact, arm, below, P: ti.template(),
                       Q: ti.template(), buf: ti.template(), lab: ti.template()):
         """Step n0 + 1 + m of the wavefront kernel on block c: its own beams, then its
         polygons (P, Q, buf, lab: :meth:`contact_scratch`). Returns the largest breaking
@@ -690,24 +698,24 @@ class Engine:
         hi = ti.min(lo + ti.static(WAVE_BLOCK), self.size[0])
         crit = ti.cast(0.0, self.max_criterion.dtype)
         for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
-            crit = ti.max(crit, self.beam_step(b, m > 0, exact or m == 1, n, eps, eps_prev, arm, P, Q,
-                                               buf, lab))
+            crit = ti.max(crit, self.beam_step(b, m > 0, 2 * exact + ti.cast(m == 1, ti.i32), n, eps,
+                                               eps_prev, arm, below, P, Q, buf, lab))
         for p in range(lo, hi):
             self.advance_polygon(p, m + 1 < count, arm)
         return crit
 
     @ti.func
-    def beam_step(self, b, check_prev, judge_all, n, eps, eps_prev, arm, P: ti.template(), Q: ti.template(),
-                  buf: ti.template(), lab: ti.template()):
+    def beam_step(self, b, check_prev, judge_all, n, eps, eps_prev, arm, below, P: ti.template(),
+                  Q: ti.template(), buf: ti.template(), lab: ti.template()):
         """The one-launch kernels' beam work of step n: the breaking check of step n - 1
         (when ``check_prev``; from q_corrected), then the beam's force, or its contact
         once broken (P, Q, buf, lab: :meth:`contact_scratch`). Returns the check's
         criterion (0 without one, or where it was skipped).
 
-        The check judges a beam (:meth:`judge_beam`) where ``judge_all`` (every beam: the
-        first check of a launch, or all checks with exact_criterion) or where it has
-        travelled past its allowance since it was last judged (beam_check_limit); the
-        others surely hold, and are skipped. A beam that breaks carries its contact in the
+        The check judges a beam (:meth:`judge_beam`) where ``judge_all`` is not 0 (every
+        beam: 1 at the first check of a launch, 2 + that with exact_criterion) or where it
+        has travelled past its allowance since it was last judged (beam_check_limit); the
+        others surely hold, their criteria below ``below``, and are skipped. A beam that breaks carries its contact in the
         same step, as it would with a check run before the force."""
         crit = ti.cast(0.0, self.max_criterion.dtype)
         f_i = ti.Vector([0.0, 0.0, 0.0])
@@ -717,7 +725,7 @@ class Engine:
             if check_prev:
                 travel = self.polygon_odometer[i] + self.polygon_odometer[j] + self.beam_l0[b] * eps_prev
                 if judge_all or travel > self.beam_check_limit[b]:
-                    crit = self.judge_beam(b, eps_prev, n - 1, travel, arm)
+                    crit = self.judge_beam(b, eps_prev, n - 1, travel, arm, below, judge_all)
             if self.beam_intact[b]:
                 n_, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
                                                          self.beam_l0[b], eps)
@@ -1081,17 +1089,18 @@ class Engine:
         return crit, ell, l, th_i, th_j
 
     @ti.func
-    def judge_beam(self, b, eps, n, travel, arm):
+    def judge_beam(self, b, eps, n, travel, arm, below, judge_all):
         """:meth:`check_beam` of intact beam b, which then, if it holds, may travel another
-        :func:`~.physics.check_allowance` before it must be judged again: its limit is
-        ``travel`` (odometer[i] + odometer[j] + l0 eps [cm]) plus that allowance, or
-        -1e300 where the allowance is within the rounding of the sums. Returns the
-        criterion."""
+        :func:`~.physics.check_allowance` (to ``below``) before it must be judged again: its
+        limit is ``travel`` (odometer[i] + odometer[j] + l0 eps [cm]) plus that allowance,
+        or -1e300 where the allowance is within the rounding of the sums. Where
+        ``judge_all`` is 2 or more (exact_criterion) the limit is not needed, and not set. Returns
+        the criterion."""
         crit, ell, l, th_i, th_j = self.judge(b, eps, n)
         limit = -1e300
-        if crit < 1.0:
+        if crit < below and judge_all < 2:
             w = ti.cast(check_allowance(ell, l, th_i, th_j, self.beam_inv_eps_th2[b], self.beam_inv_theta_th[b],
-                                        arm, self.tension_only, ti.static(self.roundoff)), ti.f64)
+                                        arm, below, self.tension_only, ti.static(self.roundoff)), ti.f64)
             if w > 64.0 * 2.0 ** -53 * travel:
                 limit = travel + w
         self.beam_check_limit[b] = limit
@@ -1236,15 +1245,16 @@ class Engine:
         for b in range(self.size[1]):
             out[b] = ti.cast(self.gap_reach(b), ti.f64)
 
-    def check_allowances(self, eps: float, arm: float | None = None) -> np.ndarray:
+    def check_allowances(self, eps: float, arm: float | None = None, below: float = 1.0) -> np.ndarray:
         """(B,) :func:`~.physics.check_allowance` of every beam at the current positions
-        (q[0]) and strain ``eps`` [cm]; 0 for a broken beam. ``arm`` [cm]: what weighs a
-        turn (default: the one-launch kernels' :attr:`turn_arm`)."""
+        (q[0]) and strain ``eps``, to criterion ``below`` [cm]; 0 for a broken beam.
+        ``arm`` [cm]: what weighs a turn (default: the one-launch kernels' :attr:`turn_arm`)."""
         arm = self.turn_arm if arm is None else float(arm)
-        return self._per_beam(lambda out: self._check_allowances(out, float(eps), arm), np.float64)
+        return self._per_beam(lambda out: self._check_allowances(out, float(eps), arm, float(below)), np.float64)
 
     @ti.kernel
-    def _check_allowances(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1), eps: ti.f64, arm: ti.f64):
+    def _check_allowances(self, out: ti.types.ndarray(dtype=ti.f64, ndim=1), eps: ti.f64, arm: ti.f64,
+                          below: ti.f64):
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
             w = 0.0
@@ -1252,7 +1262,7 @@ class Engine:
                 _, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][self.beam_i[b]],
                                                         self.q[0][self.beam_j[b]], self.beam_l0[b], eps)
                 w = check_allowance(ell, l, th_i, th_j, self.beam_inv_eps_th2[b], self.beam_inv_theta_th[b], arm,
-                                    self.tension_only, ti.static(self.roundoff))
+                                    below, self.tension_only, ti.static(self.roundoff))
             out[b] = ti.cast(w, ti.f64)
 
     def contact_pieces(self) -> np.ndarray:

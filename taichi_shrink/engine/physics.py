@@ -91,10 +91,11 @@ HALF_PI_UP = 1.5707964
 
 
 @ti.func
-def check_allowance(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, arm, tension_only: ti.template(),
+def check_allowance(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, arm, below, tension_only: ti.template(),
                     u: ti.template()):
-    """How far an intact beam can surely be moved without reaching its breaking threshold
-    (MODEL §4) [cm]: an allowance W such that the criterion stays below 1 while
+    """How far an intact beam can surely be moved without its breaking criterion (MODEL
+    §4) reaching ``below`` (1: the threshold) [cm]: an allowance W such that the criterion
+    stays below ``below`` while
 
         S + D + arm (turn_i + turn_j) <= W,
 
@@ -109,9 +110,9 @@ def check_allowance(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, arm, te
     otherwise) and W <= l / 100; the chord turns by at most asin(S / ell) <= (pi / 2) W /
     ell, so |Theta| <= max|Theta| + W / arm + (pi / 2) W / ell. The criterion is then at
     most A (x + W)^2 + (max|Theta| + k W) / Theta_th, A = 1 / (0.99 l eps_th)^2,
-    k = 1 / arm + (pi / 2) / ell: below 1 for W below the root W* of that quadratic. The
-    allowance is W* / 2, which keeps the criterion at least g / 2 below 1, g = 1 - A x^2 -
-    max|Theta| / Theta_th; 0 where g is within a few tens of the unit roundoff ``u`` of
+    k = 1 / arm + (pi / 2) / ell: below ``below`` for W below the root W* of that
+    quadratic. The allowance is W* / 2, which keeps the criterion at least g / 2 below it,
+    g = below - A x^2 - max|Theta| / Theta_th; 0 where g is within a few tens of the unit roundoff ``u`` of
     the float type times the criterion's rounding scale (then every step is judged)."""
     a = inv_eps_th2 / (0.99 * l) ** 2
     x = ell - l
@@ -120,7 +121,7 @@ def check_allowance(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, arm, te
     else:
         x = ti.abs(x)
     theta = ti.max(ti.abs(theta_i), ti.abs(theta_j))
-    g = 1.0 - a * x * x - theta * inv_theta_th
+    g = below - a * x * x - theta * inv_theta_th
     rounding = 64.0 * u * (ti.sqrt(inv_eps_th2) * (ell + l) / l + inv_theta_th * (1.0 + theta))
     w = 0.0
     if g > rounding:
