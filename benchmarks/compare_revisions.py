@@ -14,7 +14,7 @@ timing, BASE and NEW alternating.
 - ``bench``: ``taichi-shrink bench --L L --threads T`` (``--L``, ``--threads``), its
   M beam-steps/s (higher is faster).
 - ``run``: one run of the sweep protocol, ``--L`` to strain 0.05 with ``--elastic-speedup
-  10`` on one thread; the child's CPU time, Taichi start-up, lattice build and kernel
+  10`` on one thread (at time step ``--dt``: 4e-6 is the paper recipe's, render/paper.toml); the child's CPU time, Taichi start-up, lattice build and kernel
   compilation included. Round r runs seed ``--seed`` + r - 1 in both revisions: a new
   seed per round, as in a sweep, where every run has a seed of its own (a revision whose
   kernels depend on the seed's beam count compiles them for each; Taichi's offline cache
@@ -24,7 +24,8 @@ timing, BASE and NEW alternating.
   network (``benchmarks/bench_render.py``'s states), 1024 x 1024 pixels, 2 threads.
 - ``sweep``: a sweep of the paper's protocol, ``taichi-shrink sweep --L 80 --delta 0,0.6
   --samples S --batch 1 --elastic-speedup 10 --until 0.05`` (two workers of one thread,
-  S runs each); the CPU time of the sweep and its workers per run, and the wall time.
+  S runs each, at time step ``--dt``); the CPU time of the sweep and its workers per run,
+  and the wall time.
   Each round has seeds of its own (``--base-seed``), the same in both revisions.
 - ``compile``: a Simulation of an L = ``--L`` layer (default 80) built and its first ten
   steps run by the team kernel on ``--threads`` threads, in a process whose Taichi
@@ -158,6 +159,8 @@ elif args["what"] == "sweep":
                "sweep", "--L", str(args["L"]), "--delta", "0,0.6", "--samples", str(args["samples"]),
                "--batch", "1", "--elastic-speedup", "10", "--until", "0.05",
                "--base-seed", str(args["seed"]), "--out", f"{tmp}/sweep", "-q"]
+        if args["dt"]:
+            cmd += ["--dt", str(args["dt"])]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         wall = time.perf_counter() - t0
@@ -166,7 +169,8 @@ elif args["what"] == "sweep":
                       "note": f"{wall:.1f} s wall for {n} runs"}))
 else:
     taichi_shrink.init(threads=1)
-    p = Params(L=args["L"], seed=args["seed"], delta=args["delta"], until=0.05, elastic_speedup=10)
+    p = Params(L=args["L"], seed=args["seed"], delta=args["delta"], until=0.05, elastic_speedup=10,
+               **({"dt": args["dt"]} if args["dt"] else {}))
     sim = Simulation([p])
     sim.run()
     cpu = resource.getrusage(resource.RUSAGE_SELF)
@@ -203,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--L", type=int, default=80, help="bench, run, movie, sweep, lattice, render, compile: lattice size")
     ap.add_argument("--seed", type=int, default=0, help="run, sweep: the first round's seed")
     ap.add_argument("--samples", type=int, default=3, help="sweep: samples per delta")
+    ap.add_argument("--dt", type=float, default=None,
+                    help="run, sweep: the time step [s] (default: the package's; 4e-6: the paper recipe's)")
     args = ap.parse_args(argv)
 
     with tempfile.TemporaryDirectory(prefix="ts-compare-") as tmp:
@@ -210,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         trees = {"base": _worktree(args.base, tmp)}
         trees["new"] = _worktree(args.new, tmp) if args.new else ROOT
         job = {"what": args.what, "threads": args.threads, "delta": args.delta, "late": args.late,
-               "L": args.L, "seed": args.seed, "samples": args.samples, "state": str(tmp / "state.npz")}
+               "L": args.L, "seed": args.seed, "samples": args.samples, "dt": args.dt, "state": str(tmp / "state.npz")}
         try:
             if args.what == "late-step":
                 made = _child(trees["new"], dict(job, what="make-state"))
