@@ -77,9 +77,9 @@ WAVE_DEPTH: int | None = None
 WAVE_L2_FACTOR = 16
 #: a core's L2 cache [bytes] where the machine does not say (Linux's sysfs does)
 WAVE_L2_DEFAULT = 1 << 20
-#: an engine's field bytes per polygon in f64 (1,124 at L = 320: `taichi-shrink bench`),
+#: an engine's field bytes per polygon in f64 (1,156 at L = 320: `taichi-shrink bench`),
 #: for :meth:`Engine.wave_plan` of a model without an engine
-FIELD_BYTES_PER_POLYGON = 1124
+FIELD_BYTES_PER_POLYGON = 1156
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
 #: the team's launches of at least TEAM_WATCH_LAUNCH s are watched over windows of
