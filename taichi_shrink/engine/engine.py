@@ -25,7 +25,8 @@ for it the fields store the polygons and beams by levels (:mod:`.order`: a short
 while everything the engine reads in and gives out stays in the model's order.
 The one-launch kernels skip the breaking check of a beam that surely holds: one that has
 not travelled its allowance since it was last judged (:meth:`Engine.beam_step`,
-:func:`~.physics.check_allowance`), so they judge 1–2 % of the intact beams at a step.
+:func:`~.physics.check_allowance`): they judge the beams near their thresholds at every
+step, and every beam once per launch.
 All give the same numbers bit for bit (tested).
 """
 
@@ -715,8 +716,9 @@ class Engine:
         The check judges a beam (:meth:`judge_beam`) where ``judge_all`` is not 0 (every
         beam: 1 at the first check of a launch, 2 + that with exact_criterion) or where it
         has travelled past its allowance since it was last judged (beam_check_limit); the
-        others surely hold, their criteria below ``below``, and are skipped. A beam that breaks carries its contact in the
-        same step, as it would with a check run before the force."""
+        others surely hold, their criteria below ``below``, and are skipped. A beam that
+        breaks carries its contact in the same step, as it would with a check run before
+        the force."""
         crit = ti.cast(0.0, self.max_criterion.dtype)
         f_i = ti.Vector([0.0, 0.0, 0.0])
         f_j = ti.Vector([0.0, 0.0, 0.0])
@@ -1094,8 +1096,8 @@ class Engine:
         :func:`~.physics.check_allowance` (to ``below``) before it must be judged again: its
         limit is ``travel`` (odometer[i] + odometer[j] + l0 eps [cm]) plus that allowance,
         or -1e300 where the allowance is within the rounding of the sums. Where
-        ``judge_all`` is 2 or more (exact_criterion) the limit is not needed, and not set. Returns
-        the criterion."""
+        ``judge_all`` is 2 or more (exact_criterion) the limit is not needed, and not set.
+        Returns the criterion."""
         crit, ell, l, th_i, th_j = self.judge(b, eps, n)
         limit = -1e300
         if crit < below and judge_all < 2:

@@ -112,8 +112,9 @@ def check_allowance(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, arm, be
     most A (x + W)^2 + (max|Theta| + k W) / Theta_th, A = 1 / (0.99 l eps_th)^2,
     k = 1 / arm + (pi / 2) / ell: below ``below`` for W below the root W* of that
     quadratic. The allowance is W* / 2, which keeps the criterion at least g / 2 below it,
-    g = below - A x^2 - max|Theta| / Theta_th; 0 where g is within a few tens of the unit roundoff ``u`` of
-    the float type times the criterion's rounding scale (then every step is judged)."""
+    g = below - A x^2 - max|Theta| / Theta_th; 0 where g is within a few tens of the unit
+    roundoff ``u`` of the float type times the criterion's rounding scale (then every
+    step is judged)."""
     a = inv_eps_th2 / (0.99 * l) ** 2
     x = ell - l
     if ti.static(tension_only):
