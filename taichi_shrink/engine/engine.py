@@ -625,8 +625,8 @@ class Engine:
                     eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
                     crit = ti.cast(0.0, self.max_criterion.dtype)
                     for b in range(b_lo, b_hi):
-                        crit = ti.max(crit, self.beam_step(b, k > 0, 2 * exact + ti.cast(k == 1, ti.i32), n, eps,
-                                                           eps_prev, arm, below, P, Q, buf, lab))
+                        crit = ti.max(crit, self.beam_step(b, k > 0, exact or k == 1, n, eps, eps_prev, arm,
+                                                           below, P, Q, buf, lab))
                     ti.atomic_max(self.max_criterion[None], crit)
                     ok = self.team_barrier()
                     if ok:
@@ -699,8 +699,8 @@ class Engine:
         hi = ti.min(lo + ti.static(WAVE_BLOCK), self.size[0])
         crit = ti.cast(0.0, self.max_criterion.dtype)
         for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
-            crit = ti.max(crit, self.beam_step(b, m > 0, 2 * exact + ti.cast(m == 1, ti.i32), n, eps,
-                                               eps_prev, arm, below, P, Q, buf, lab))
+            crit = ti.max(crit, self.beam_step(b, m > 0, exact or m == 1, n, eps, eps_prev, arm, below,
+                                               P, Q, buf, lab))
         for p in range(lo, hi):
             self.advance_polygon(p, m + 1 < count, arm)
         return crit
@@ -713,28 +713,17 @@ class Engine:
         once broken (P, Q, buf, lab: :meth:`contact_scratch`). Returns the check's
         criterion (0 without one, or where it was skipped).
 
-        The check judges a beam (:meth:`judge_beam`) where ``judge_all`` is not 0 (every
-        beam: 1 at the first check of a launch, 2 + that with exact_criterion) or where it
-        has travelled past its allowance since it was last judged (beam_check_limit); the
-        others surely hold, their criteria below ``below``, and are skipped. A beam that
-        breaks carries its contact in the same step, as it would with a check run before
-        the force."""
+        The check judges a beam (:meth:`judge_beam`) where ``judge_all`` (every beam: the
+        first check of a launch, or every check with exact_criterion) or where it has
+        travelled past its allowance since it was last judged (beam_check_limit); the
+        others surely hold, their criteria below ``below``, and are skipped."""
         crit = ti.cast(0.0, self.max_criterion.dtype)
-        f_i = ti.Vector([0.0, 0.0, 0.0])
-        f_j = ti.Vector([0.0, 0.0, 0.0])
-        if self.beam_intact[b]:
-            i, j = self.beam_i[b], self.beam_j[b]
-            if check_prev:
-                travel = self.polygon_odometer[i] + self.polygon_odometer[j] + self.beam_l0[b] * eps_prev
-                if judge_all or travel > self.beam_check_limit[b]:
-                    crit = self.judge_beam(b, eps_prev, n - 1, travel, arm, below, judge_all)
-            if self.beam_intact[b]:
-                n_, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
-                                                         self.beam_l0[b], eps)
-                f_i, f_j = timoshenko_beam(n_, ell, l, th_i, th_j, self.beam_Db[b], self.beam_beta[b],
-                                           self.beam_d[b])
-        self.slot_force[self.beam_slot_i[b]] = f_i   # zero for a broken beam
-        self.slot_force[self.beam_slot_j[b]] = f_j
+        if check_prev and self.beam_intact[b]:
+            travel = (self.polygon_odometer[self.beam_i[b]] + self.polygon_odometer[self.beam_j[b]]
+                      + self.beam_l0[b] * eps_prev)
+            if judge_all or travel > self.beam_check_limit[b]:
+                crit = self.judge_beam(b, eps_prev, n - 1, travel, arm, below)
+        self.beam_force(b, eps)                    # intact beams (zero for broken ones)
         if ti.static(self.contacts):
             self.contact_force(b, P, Q, buf, lab)   # broken beams
         return crit
@@ -1091,16 +1080,15 @@ class Engine:
         return crit, ell, l, th_i, th_j
 
     @ti.func
-    def judge_beam(self, b, eps, n, travel, arm, below, judge_all):
+    def judge_beam(self, b, eps, n, travel, arm, below):
         """:meth:`check_beam` of intact beam b, which then, if it holds, may travel another
         :func:`~.physics.check_allowance` (to ``below``) before it must be judged again: its
         limit is ``travel`` (odometer[i] + odometer[j] + l0 eps [cm]) plus that allowance,
-        or -1e300 where the allowance is within the rounding of the sums. Where
-        ``judge_all`` is 2 or more (exact_criterion) the limit is not needed, and not set.
-        Returns the criterion."""
+        or -1e300 where the allowance is within the rounding of the sums. Returns the
+        criterion."""
         crit, ell, l, th_i, th_j = self.judge(b, eps, n)
         limit = -1e300
-        if crit < below and judge_all < 2:
+        if crit < below:
             w = ti.cast(check_allowance(ell, l, th_i, th_j, self.beam_inv_eps_th2[b], self.beam_inv_theta_th[b],
                                         arm, below, self.tension_only, ti.static(self.roundoff)), ti.f64)
             if w > 64.0 * 2.0 ** -53 * travel:
