@@ -21,10 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.stats
+import taichi as ti
 
 import reference as ref
 from taichi_shrink import Params
 from taichi_shrink.engine import Engine, SampleSpec, assemble
+from taichi_shrink.engine.physics import CHORD_LONG, CHORD_SHORT, SMALL_TURN, chord_angle, turn_cos_sin
 from taichi_shrink.lattice import (build_lattice, draw_thresholds, polygon_geometry,
                                    random_seeds, seed_streams, voronoi_lattice)
 
@@ -927,6 +929,71 @@ def test_a_contact_is_the_same_whether_the_pieces_around_the_edge_settle_it_or_n
     assert seen[1] >= 40 and seen[2] >= 10, seen
     if turn >= 1.0:
         assert seen[0] >= 5, seen
+
+
+def test_a_polygons_turn_has_libms_cos_and_sin_to_two_units_of_the_last_place(ti_f64):
+    """physics.turn_cos_sin (the contacts' polygon turns) sums Taylor series below
+    SMALL_TURN: at 200,001 turns across [-0.2, 0.2] rad, at SMALL_TURN and a few ulps
+    either side of it, and down to 1e-300 rad, cos and sin are numpy's (libm's) to 2
+    units in the last place of each value (equal, where it is below 1e-290) (the series one term shorter misses that
+    near SMALL_TURN); beyond SMALL_TURN they are libm's exactly."""
+    phi = np.concatenate([np.linspace(-0.2, 0.2, 200001), SMALL_TURN * (1.0 + np.array([-4e-16, 0.0, 4e-16])),
+                          -SMALL_TURN * (1.0 + np.array([-4e-16, 0.0, 4e-16])), [-1.0, 0.7, 3.0, 0.0],
+                          np.geomspace(1e-300, 1e-3, 61), -np.geomspace(1e-300, 1e-3, 61)])
+    turn = ti.field(ti.f64, len(phi))
+    cos_sin = ti.Vector.field(2, ti.f64, len(phi))
+    turn.from_numpy(phi)
+
+    @ti.kernel
+    def evaluate():
+        for k in turn:
+            c, s = turn_cos_sin(turn[k])
+            cos_sin[k] = ti.Vector([c, s])
+
+    evaluate()
+    out = cos_sin.to_numpy()
+    for k, exact in enumerate((np.cos(phi), np.sin(phi))):
+        # Taichi flushes subnormal numbers to zero in this process, np.spacing's among them
+        tiny = np.abs(exact) < 1e-290
+        assert np.array_equal(out[tiny, k], exact[tiny])
+        err = np.abs(out[~tiny, k] - exact[~tiny]) / np.spacing(np.abs(exact[~tiny]))
+        assert err.max() <= 2.0, (k, phi[~tiny][np.argmax(err)], err.max())
+    big = np.abs(phi) >= SMALL_TURN
+    assert np.array_equal(out[big, 0], np.cos(phi[big])) and np.array_equal(out[big, 1], np.sin(phi[big]))
+
+
+def test_the_chord_rotation_is_numpys_arctan2_to_two_units_of_the_last_place(ti_f64):
+    """physics.chord_angle (every intact beam's chord rotation) sums a six-term series of
+    atan(y/x) below CHORD_SHORT and a ten-term one below CHORD_LONG: at 400,001 ratios
+    y/x across [-0.15, 0.15], at both thresholds and a few ulps either side, down to
+    1e-300, at chords of lengths 1e-3 to 10 and beyond a quarter turn, it is numpy's
+    arctan2 to 2 units in the last place (the six-term series one term shorter misses
+    that near CHORD_SHORT); outside CHORD_LONG it is libm's exactly."""
+    edges = np.array([CHORD_SHORT, CHORD_LONG])[:, None] * (1.0 + np.array([-4e-16, 0.0, 4e-16]))
+    z = np.concatenate([np.linspace(-0.15, 0.15, 400001), edges.ravel(), -edges.ravel(),
+                        np.geomspace(1e-300, 1e-2, 61), -np.geomspace(1e-300, 1e-2, 61), [0.0]])
+    x = np.resize([1.0, 1e-3, 0.37, 10.0], len(z))
+    yx = np.stack([z * x, x], axis=1)
+    yx = np.concatenate([yx, [[1.0, -1.0], [-1.0, -0.01], [2.0, 0.01], [0.0, -1.0], [-3.0, 0.0]]])
+    exact = np.arctan2(yx[:, 0], yx[:, 1])
+    args = ti.Vector.field(2, ti.f64, len(yx))
+    angle = ti.field(ti.f64, len(yx))
+    args.from_numpy(yx)
+
+    @ti.kernel
+    def evaluate():
+        for k in args:
+            angle[k] = chord_angle(args[k][0], args[k][1])
+
+    evaluate()
+    out = angle.to_numpy()
+    tiny = np.abs(exact) < 1e-290                  # Taichi flushes subnormals here, np.spacing's too
+    assert np.array_equal(out[tiny], exact[tiny])
+    err = np.abs(out[~tiny] - exact[~tiny]) / np.spacing(np.abs(exact[~tiny]))
+    assert err.max() <= 2.0, (yx[~tiny][np.argmax(err)], err.max())
+    ratio = np.abs(yx[:, 0]) / np.where(yx[:, 1] > 0, yx[:, 1], np.nan)
+    libm = ~(ratio < CHORD_LONG)
+    assert libm.sum() >= 1000 and np.array_equal(out[libm], exact[libm])
 
 
 def test_the_shared_edge_of_each_beam_is_found_among_the_polygon_edges(layer10):

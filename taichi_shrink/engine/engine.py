@@ -42,7 +42,7 @@ from .layout import StaggeredFields
 from .model import Model
 from .order import level_order, reach, storage_model
 from .physics import (MAX_CLIP, MAX_VERTS, WINDOW, beam_kinematics, breaking_criterion, clip_overlap,
-                      check_allowance, cross2, rotate, timoshenko_beam)
+                      check_allowance, cross2, rotate, timoshenko_beam, turn_cos_sin)
 
 __all__ = ["Engine", "GEAR_CORRECTOR", "TEAM_MAX", "capacity", "wave_depth", "wave_min_bytes"]
 
@@ -723,7 +723,7 @@ class Engine:
                       + self.beam_l0[b] * eps_prev)
             if judge_all or travel > self.beam_check_limit[b]:
                 crit = self.judge_beam(b, eps_prev, n - 1, travel, arm, below)
-        self.beam_force(b, eps)                    # intact beams (zero for broken ones)
+        self.beam_force(b, eps)                    # intact beams (broken ones: the contact, or zero)
         if ti.static(self.contacts):
             self.contact_force(b, P, Q, buf, lab)   # broken beams
         return crit
@@ -841,16 +841,19 @@ class Engine:
 
     @ti.func
     def beam_force(self, b, eps):
-        f_i = ti.Vector([0.0, 0.0, 0.0])
-        f_j = ti.Vector([0.0, 0.0, 0.0])
-        if self.beam_intact[b]:
-            i, j = self.beam_i[b], self.beam_j[b]
-            n, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
-                                                    self.beam_l0[b], eps)
-            f_i, f_j = timoshenko_beam(n, ell, l, th_i, th_j, self.beam_Db[b],
-                                       self.beam_beta[b], self.beam_d[b])
-        self.slot_force[self.beam_slot_i[b]] = f_i
-        self.slot_force[self.beam_slot_j[b]] = f_j
+        """Beam b's force and torque on its polygons into their slots (MODEL §2); a broken
+        beam's slots get its contact (:meth:`contact_force`), or zero without contacts."""
+        if ti.static(not self.contacts) or self.beam_intact[b]:
+            f_i = ti.Vector([0.0, 0.0, 0.0])
+            f_j = ti.Vector([0.0, 0.0, 0.0])
+            if self.beam_intact[b]:
+                i, j = self.beam_i[b], self.beam_j[b]
+                n, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
+                                                        self.beam_l0[b], eps)
+                f_i, f_j = timoshenko_beam(n, ell, l, th_i, th_j, self.beam_Db[b],
+                                           self.beam_beta[b], self.beam_d[b])
+            self.slot_force[self.beam_slot_i[b]] = f_i
+            self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
     def contact_scratch(self):
@@ -862,11 +865,11 @@ class Engine:
                 ti.Matrix.zero(float, 2 * MAX_CLIP, 2), ti.Vector([0] * (2 * MAX_CLIP)))
 
     @ti.func
-    def vertex_run(self, p, first, count, V: ti.template()):
+    def vertex_run(self, p, first, count, V: ti.template(), cos_phi, sin_phi):
         """The current vertices of polygon p from vertex ``first`` on (-1: its last),
         counter-clockwise, at most ``count`` of them, into the rows of V (MAX_VERTS x 2;
         the rows past them are left as they are): how many, p's vertex count and its
-        centroid."""
+        centroid. cos_phi, sin_phi: of p's turn (:func:`~.physics.turn_cos_sin`)."""
         start = self.polygon_vert_offset[p]
         nv = self.polygon_vert_offset[p + 1] - start
         qp = self.q[0][p]
@@ -876,7 +879,7 @@ class Engine:
         if k < 0:
             k += nv
         for t in range(w):
-            v = c + rotate(self.polygon_vert_rel[start + k], qp[2])
+            v = c + rotate(self.polygon_vert_rel[start + k], cos_phi, sin_phi)
             V[t, 0] = v[0]
             V[t, 1] = v[1]
             k += 1
@@ -929,21 +932,31 @@ class Engine:
             self.slot_force[self.beam_slot_j[b]] = f_j
 
     @ti.func
-    def clip_pair(self, b, whole, P: ti.template(), Q: ti.template(), buf: ti.template(), lab: ti.template()):
+    def pair_turns(self, b):
+        """(cos phi_i, sin phi_i, cos phi_j, sin phi_j) of the turns of beam b's polygons
+        (:func:`~.physics.turn_cos_sin`)."""
+        ci, si = turn_cos_sin(self.q[0][self.beam_i[b]][2])
+        cj, sj = turn_cos_sin(self.q[0][self.beam_j[b]][2])
+        return ti.Vector([ci, si, cj, sj])
+
+    @ti.func
+    def clip_pair(self, b, whole, turns, P: ti.template(), Q: ti.template(), buf: ti.template(),
+                  lab: ti.template()):
         """The overlap of polygons i and j of beam b: of their pieces around the shared edge
         (``whole`` 0: four vertices each, from the vertex before the edge on; P's clipped
         by Q's edges from the shared edge on, so that for an open crack the first clip
         empties it), or of the whole polygons (``whole`` 1), which are apart, without a
         clip, where every vertex of i lies outside j's shared edge (what the whole clip's
         first edge would find). Returns :func:`clip_overlap`'s (area, centroid, count, p1,
-        p2, cut) and the centroids of i and j. P, Q, buf, lab: :meth:`contact_scratch`."""
+        p2, cut) and the centroids of i and j. turns: :meth:`pair_turns`; P, Q, buf, lab:
+        :meth:`contact_scratch`."""
         i, j = self.beam_i[b], self.beam_j[b]
         e_i, e_j = self.beam_edge_i[b], self.beam_edge_j[b]
         first_i, first_j, count, e0 = e_i - 1, e_j - 1, WINDOW, 1
         if whole:
             first_i, first_j, count, e0 = 0, 0, MAX_VERTS, e_j
-        n_p, nv_p, c_i = self.vertex_run(i, first_i, count, P)
-        n_q, nv_q, c_j = self.vertex_run(j, first_j, count, Q)
+        n_p, nv_p, c_i = self.vertex_run(i, first_i, count, P, turns[0], turns[1])
+        n_q, nv_q, c_j = self.vertex_run(j, first_j, count, Q, turns[2], turns[3])
         p_cut = 0                                        # P's piece's edge back to its first vertex
         q_cut = -1                                       # Q's piece's edge through Q
         if not whole:
@@ -992,8 +1005,9 @@ class Engine:
         p2 = ti.Vector([0.0, 0.0])
         c_i = ti.Vector([0.0, 0.0])
         c_j = ti.Vector([0.0, 0.0])
+        turns = self.pair_turns(b)                       # once for both clips
         for whole in range(2):
-            area, centroid, count, p1, p2, cut, c_i, c_j = self.clip_pair(b, whole, P, Q, buf, lab)
+            area, centroid, count, p1, p2, cut, c_i, c_j = self.clip_pair(b, whole, turns, P, Q, buf, lab)
             if not (cut or area == 0.0):
                 break
         if area > 0.0:
@@ -1267,7 +1281,8 @@ class Engine:
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
             P, Q, buf, lab = self.contact_scratch()
-            area, centroid, count, p1, p2, cut, c_i, c_j = self.clip_pair(b, 0, P, Q, buf, lab)
+            area, centroid, count, p1, p2, cut, c_i, c_j = self.clip_pair(b, 0, self.pair_turns(b), P, Q, buf,
+                                                                          lab)
             code = 0
             if area > 0.0:
                 code = 1 + cut

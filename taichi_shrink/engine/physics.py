@@ -19,19 +19,35 @@ def cross2(a, b):
     return a[0] * b[1] - a[1] * b[0]
 
 
+#: chord rotations |y/x| below this take the six-term series of :func:`chord_angle`
+CHORD_SHORT = 0.05
+#: and below this the ten-term one; libm's atan2 beyond
+CHORD_LONG = 0.1
+
+
+@ti.func
+def _atan_series(z, terms: ti.template()):
+    """atan z = z (1 - z^2/3 + z^4/5 - ...), its first ``terms`` terms by Horner's scheme."""
+    z2 = z * z
+    p = (-1.0) ** (terms - 1) / (2 * terms - 1)
+    for k in ti.static(range(terms - 2, -1, -1)):
+        p = (-1.0) ** k / (2 * k + 1) + z2 * p
+    return z * p
+
+
 @ti.func
 def chord_angle(y, x):
-    """atan2(y, x) for the chord rotation: an odd Taylor series of atan(y/x) where
-    |y/x| < 0.1 (truncation error < 1e-19: exact in f64), libm's atan2 elsewhere."""
+    """atan2(y, x) for the chord rotation: with z = y/x, the odd Taylor series of atan z
+    to z^11 where |z| < CHORD_SHORT (nearly every beam: a beam's chord turns with its
+    polygons, by less than ~0.06 rad even late in a run; the first omitted term, z^13/13,
+    is below 0.2 of the rounding of atan z there), to z^19 where |z| < CHORD_LONG (below
+    1e-20 of it), libm's atan2 elsewhere. Each term is a multiply-add on every intact
+    beam's path, which the beam pass's throughput feels (OPTIMISATION.md 85)."""
     r = 0.0
-    if x > 0.0 and ti.abs(y) < 0.1 * x:
-        z = y / x
-        z2 = z * z
-        # atan z = z (1 - z^2/3 + z^4/5 - ... - z^18/19)
-        p = -1.0 / 19.0
-        for k in ti.static(range(8, -1, -1)):
-            p = (-1.0) ** k / (2 * k + 1) + z2 * p
-        r = z * p
+    if x > 0.0 and ti.abs(y) < CHORD_SHORT * x:
+        r = _atan_series(y / x, 6)
+    elif x > 0.0 and ti.abs(y) < CHORD_LONG * x:
+        r = _atan_series(y / x, 10)
     else:
         r = ti.atan2(y, x)
     return r
@@ -131,9 +147,36 @@ def check_allowance(ell, l, theta_i, theta_j, inv_eps_th2, inv_theta_th, arm, be
     return w
 
 
+#: turns [rad] below which :func:`turn_cos_sin` sums Taylor series instead of calling libm
+SMALL_TURN = 0.125
+
+
 @ti.func
-def rotate(v, phi):
-    c, s = ti.cos(phi), ti.sin(phi)
+def turn_cos_sin(phi):
+    """(cos phi, sin phi) of a polygon's turn phi [rad].
+
+    Below SMALL_TURN (nearly every turn: they stay under ~0.06 rad even late in a run)
+    the Taylor series to phi^10 and phi^11 by Horner's scheme, whose next terms,
+    phi^12 / 12! and phi^13 / 13!, are below 3e-20 of cos and sin there (far below their
+    rounding, 1.1e-16): as accurate as libm's, at a fraction of its cost; libm's cos and
+    sin elsewhere."""
+    c = 0.0
+    s = 0.0
+    if ti.abs(phi) < SMALL_TURN:
+        z = phi * phi
+        c = 1.0 + z * (-1.0 / 2.0 + z * (1.0 / 24.0 + z * (-1.0 / 720.0 + z * (1.0 / 40320.0
+                                                                               + z * (-1.0 / 3628800.0)))))
+        s = phi * (1.0 + z * (-1.0 / 6.0 + z * (1.0 / 120.0 + z * (-1.0 / 5040.0 + z * (1.0 / 362880.0
+                                                                                     + z * (-1.0 / 39916800.0))))))
+    else:
+        c = ti.cos(phi)
+        s = ti.sin(phi)
+    return c, s
+
+
+@ti.func
+def rotate(v, c, s):
+    """v turned by the angle whose cosine and sine are c, s (:func:`turn_cos_sin`)."""
     return ti.Vector([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
 
