@@ -417,7 +417,8 @@ def test_taichi_forces_equal_numpy_reference_f64(layer10):
 def test_an_engine_loads_and_resets_its_fields_as_the_model_holds_them(layer10):
     """Engine._upload puts the static layer into the fields by one kernel (tables of
     columns) and Engine.reset the state: every field equals the model's array, padded
-    with zeros to its capacity, in its precision; the state is at rest, every beam
+    with zeros to its capacity, in its precision (polygon_kick: dt^2 / 2m and dt^2 / 2J
+    of the free polygons, 0 for the fixed ones); the state is at rest, every beam
     intact, no break. Also for a layer without beams (one polygon), which steps."""
     e = layer10["engine"]
     m = e._store
@@ -426,6 +427,14 @@ def test_an_engine_loads_and_resets_its_fields_as_the_model_holds_them(layer10):
         for name in reals + ints:
             f = getattr(e, name)
             got = f.to_numpy()
+            if name == "polygon_kick":                 # dt^2 / 2m, dt^2 / 2J of the free polygons
+                free = np.asarray(m.polygon_free) != 0
+                want = np.zeros((m.n_polygons, 2))
+                want[free] = e.dt ** 2 / 2 / np.stack([m.polygon_mass, m.polygon_inertia], axis=1)[free]
+                assert free.sum() > 0 and (~free).sum() > 0
+                np.testing.assert_allclose(got[:len(want)], want, rtol=1e-15, atol=0, err_msg=name)
+                assert not np.any(got[len(want):]), name
+                continue
             want = Engine.first_beams(m) if name == "polygon_first_beam" else np.asarray(getattr(m, name))
             assert got.shape[0] >= len(want), name
             np.testing.assert_array_equal(got[:len(want)], want.astype(got.dtype), err_msg=name)

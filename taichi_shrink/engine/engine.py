@@ -78,9 +78,9 @@ WAVE_DEPTH: int | None = None
 WAVE_L2_FACTOR = 16
 #: a core's L2 cache [bytes] where the machine does not say (Linux's sysfs does)
 WAVE_L2_DEFAULT = 1 << 20
-#: an engine's field bytes per polygon in f64 (1,156 at L = 320: `taichi-shrink bench`),
+#: an engine's field bytes per polygon in f64 (1,172 at L = 320: `taichi-shrink bench`),
 #: for :meth:`Engine.wave_plan` of a model without an engine
-FIELD_BYTES_PER_POLYGON = 1156
+FIELD_BYTES_PER_POLYGON = 1172
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
 #: the team's launches of at least TEAM_WATCH_LAUNCH s are watched over windows of
@@ -206,6 +206,9 @@ class Engine:
         self.polygon_r0 = field(vec2, N)
         self.polygon_mass = field(real, N)
         self.polygon_inertia = field(real, N)
+        #: (N,) vec2 [s^2 / g, s^2 / (g cm^2)], dt^2 / (2 m) and dt^2 / (2 J): a force's
+        #: and a torque's share of the Gear corrector's scaled second derivative
+        self.polygon_kick = field(vec2, N)
         self.polygon_free = field(ti.i32, N)
         self.polygon_sample = field(ti.i32, N)
         self.polygon_Ds = field(real, N)
@@ -421,8 +424,10 @@ class Engine:
 
     #: the static layer's arrays, by length: the polygons', the polygons' offsets (one more),
     #: the vertices', the beams'; each of real or of integer numbers, in the model's names
-    #: (polygon_first_beam: :meth:`first_beams`)
-    UPLOAD = (("polygon", ("polygon_r0", "polygon_mass", "polygon_inertia", "polygon_Ds", "polygon_gamma"),
+    #: (polygon_first_beam: :meth:`first_beams`; polygon_kick: from the masses, moments of
+    #: inertia and the time step)
+    UPLOAD = (("polygon", ("polygon_r0", "polygon_mass", "polygon_inertia", "polygon_kick", "polygon_Ds",
+                           "polygon_gamma"),
                ("polygon_free", "polygon_sample")),
               ("offset", (), ("polygon_vert_offset", "polygon_beam_offset", "polygon_first_beam")),
               ("vertex", ("polygon_vert_rel",), ()),
@@ -437,6 +442,11 @@ class Engine:
         to its field's length, by one kernel: a kernel per field (``from_numpy``) took
         ~3 s of Taichi compilation for every engine where its kernels were not cached."""
         m = self._store
+        free = np.asarray(m.polygon_free) != 0        # the others are never integrated
+        kick = np.zeros((m.n_polygons, 2))
+        kick[free, 0] = self.half_dt2 / np.asarray(m.polygon_mass)[free]
+        kick[free, 1] = self.half_dt2 / np.asarray(m.polygon_inertia)[free]
+        derived = {"polygon_first_beam": first, "polygon_kick": kick}
         arrays, spec = [], []
         for _, reals, ints in self.UPLOAD:
             for names, dtype in ((reals, np.float64), (ints, np.int32)):
@@ -446,7 +456,7 @@ class Engine:
                 table = np.zeros((length, max(1, sum(max(w, 1) for w in widths))), dtype)
                 col, entry = 0, []
                 for name, f, w in zip(names, fields, widths):
-                    c = np.asarray(first if name == "polygon_first_beam" else getattr(m, name), dtype)
+                    c = np.asarray(derived[name] if name in derived else getattr(m, name), dtype)
                     table[:len(c), col:col + max(w, 1)] = c.reshape(len(c), max(w, 1))
                     entry.append((f, col, w))
                     col += max(w, 1)
@@ -1052,9 +1062,8 @@ class Engine:
     @ti.func
     def integrate_polygon(self, p, f):
         if self.polygon_free[p]:
-            a = ti.Vector([f[0] / self.polygon_mass[p], f[1] / self.polygon_mass[p],
-                           f[2] / self.polygon_inertia[p]])
-            q2_new = a * self.half_dt2
+            kick = self.polygon_kick[p]                # dt^2 / 2m, dt^2 / 2J: a dt^2 / 2
+            q2_new = ti.Vector([f[0] * kick[0], f[1] * kick[0], f[2] * kick[1]])
             if ti.static(self.order == 6):
                 corr = q2_new - self.q[2][p]
                 for k in ti.static(range(6)):
