@@ -38,11 +38,11 @@ def _atan_series(z, terms: ti.template()):
 @ti.func
 def chord_angle(y, x):
     """atan2(y, x) for the chord rotation: with z = y/x, the odd Taylor series of atan z
-    to z^11 where |z| < CHORD_SHORT (nearly every beam: a beam's chord turns with its
-    polygons, by less than ~0.06 rad even late in a run; the first omitted term, z^13/13,
-    is below 0.2 of the rounding of atan z there), to z^19 where |z| < CHORD_LONG (below
-    1e-20 of it), libm's atan2 elsewhere. Each term is a multiply-add on every intact
-    beam's path, which the beam pass's throughput feels (OPTIMISATION.md 85)."""
+    to z^11 where |z| < CHORD_SHORT (nearly every beam: a chord turns with its polygons,
+    and these turn by a few hundredths of a radian; the first omitted term, z^13/13, is
+    below 0.2 of the rounding of atan z there), to z^19 where |z| < CHORD_LONG (below
+    1e-20 of it), libm's atan2 elsewhere. Every term costs a multiplication and an
+    addition on every intact beam at every step (OPTIMISATION.md 86)."""
     r = 0.0
     if x > 0.0 and ti.abs(y) < CHORD_SHORT * x:
         r = _atan_series(y / x, 6)
@@ -155,11 +155,10 @@ SMALL_TURN = 0.125
 def turn_cos_sin(phi):
     """(cos phi, sin phi) of a polygon's turn phi [rad].
 
-    Below SMALL_TURN (nearly every turn: they stay under ~0.06 rad even late in a run)
+    Below SMALL_TURN (nearly every turn: polygons turn by a few hundredths of a radian)
     the Taylor series to phi^10 and phi^11 by Horner's scheme, whose next terms,
     phi^12 / 12! and phi^13 / 13!, are below 3e-20 of cos and sin there (far below their
-    rounding, 1.1e-16): as accurate as libm's, at a fraction of its cost; libm's cos and
-    sin elsewhere."""
+    rounding, 1.1e-16); libm's cos and sin elsewhere (OPTIMISATION.md 85)."""
     c = 0.0
     s = 0.0
     if ti.abs(phi) < SMALL_TURN:
