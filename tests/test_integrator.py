@@ -99,3 +99,28 @@ def test_gear5_integrates_the_lattice_stiffest_mode_at_the_sweep_time_step(ti_f6
     e_default = _top_mode_error(0.11)
     assert e_recipe < 1e-4, e_recipe       # measured: ~2e-5
     assert math.log2(e_recipe / e_default) > 4.5, (e_recipe, e_default)   # measured: ~5
+
+
+def test_gear5_predictor_is_pascals_triangle_on_the_free_polygons(ti_f64):
+    """Engine.predict (the Gear predictor, as repeated sums) sets each scaled derivative
+    q_k to sum over m >= k of C(m, k) q_m, to the rounding of such sums, on every free
+    polygon of a 4 x 4 layer whose six derivatives are random; the fixed polygons and the
+    fifth derivative keep their values exactly."""
+    seeds = np.array([[x + 0.5, y + 0.5] for y in range(4) for x in range(4)])
+    lat = voronoi_lattice(seeds, 4)
+    p = Params(L=4, a=0.0, contacts=False)
+    eng = Engine(assemble([SampleSpec(p, lat, *draw_thresholds(lat.n_beams, p))]), p.dt, "gear5",
+                 contacts=False)
+    rng = np.random.default_rng(3)
+    q = [rng.normal(size=(lat.n_polygons, 3)) * 10.0 ** -k for k in range(6)]
+    for f, a in zip(eng.q, q):
+        f.from_numpy(a)
+    eng.predict()
+    free = eng.polygon_free.to_numpy() != 0
+    assert 0 < free.sum() < lat.n_polygons
+    for k in range(6):
+        got = eng.q[k].to_numpy()
+        want = sum(math.comb(m, k) * q[m] for m in range(k, 6))
+        scale = sum(math.comb(m, k) * np.abs(q[m]) for m in range(k, 6))
+        assert np.all(np.abs(got[free] - want[free]) <= 8e-16 * scale[free]), k
+        np.testing.assert_array_equal(got[~free], q[k][~free])

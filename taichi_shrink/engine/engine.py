@@ -836,15 +836,18 @@ class Engine:
     # ---------------------------------------------------------------- per element
     @ti.func
     def predict_polygon(self, p):
+        """Gear's predictor: the scaled derivatives q_k = dt^k / k! d^k q / dt^k advanced
+        by a step, q_k <- sum over m >= k of C(m, k) q_m (Pascal's triangle; the last one
+        unchanged), as fifteen sums without products: q_j += q_(j+1) for j = 4 down to
+        i, for i = 0 ... 4."""
         if self.polygon_free[p]:
             if ti.static(self.order == 6):
-                q0, q1, q2 = self.q[0][p], self.q[1][p], self.q[2][p]
-                q3, q4, q5 = self.q[3][p], self.q[4][p], self.q[5][p]
-                self.q[0][p] = q0 + q1 + q2 + q3 + q4 + q5
-                self.q[1][p] = q1 + 2 * q2 + 3 * q3 + 4 * q4 + 5 * q5
-                self.q[2][p] = q2 + 3 * q3 + 6 * q4 + 10 * q5
-                self.q[3][p] = q3 + 4 * q4 + 10 * q5
-                self.q[4][p] = q4 + 5 * q5
+                q = [self.q[0][p], self.q[1][p], self.q[2][p], self.q[3][p], self.q[4][p], self.q[5][p]]
+                for i in ti.static(range(5)):
+                    for j in ti.static(range(4, i - 1, -1)):
+                        q[j] = q[j] + q[j + 1]
+                for k in ti.static(range(5)):
+                    self.q[k][p] = q[k]
             else:
                 self.q[1][p] = self.q[1][p] + self.q[2][p]
                 self.q[0][p] = self.q[0][p] + self.q[1][p]
