@@ -856,17 +856,17 @@ class Engine:
     def beam_force(self, b, eps):
         """Beam b's force and torque on its polygons into their slots (MODEL §2); a broken
         beam's slots get its contact (:meth:`contact_force`), or zero without contacts."""
-        if ti.static(not self.contacts) or self.beam_intact[b]:
-            f_i = ti.Vector([0.0, 0.0, 0.0])
-            f_j = ti.Vector([0.0, 0.0, 0.0])
-            if self.beam_intact[b]:
-                i, j = self.beam_i[b], self.beam_j[b]
-                n, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
-                                                        self.beam_l0[b], eps)
-                f_i, f_j = timoshenko_beam(n, ell, l, th_i, th_j, self.beam_Db[b],
-                                           self.beam_beta[b], self.beam_d[b])
+        if self.beam_intact[b]:
+            i, j = self.beam_i[b], self.beam_j[b]
+            n, ell, l, th_i, th_j = beam_kinematics(self.beam_d0[b], self.q[0][i], self.q[0][j],
+                                                    self.beam_l0[b], eps)
+            f_i, f_j = timoshenko_beam(n, ell, l, th_i, th_j, self.beam_Db[b],
+                                       self.beam_beta[b], self.beam_d[b])
             self.slot_force[self.beam_slot_i[b]] = f_i
             self.slot_force[self.beam_slot_j[b]] = f_j
+        elif ti.static(not self.contacts):
+            self.slot_force[self.beam_slot_i[b]] = ti.Vector([0.0, 0.0, 0.0])
+            self.slot_force[self.beam_slot_j[b]] = ti.Vector([0.0, 0.0, 0.0])
 
     @ti.func
     def contact_scratch(self):
