@@ -318,3 +318,76 @@ def test_wavefront_depth_is_four_steps_per_thread_and_eight_below_2_mib_of_l2(mo
     assert wave_depth(1) == 8
     monkeypatch.setattr(engine_module, "WAVE_DEPTH", 4)
     assert wave_depth(1) == wave_depth(2) == 4
+
+
+def _ring_collision(model, width: int, block: int) -> tuple[int, bool]:
+    """One step of the wavefront kernel's slot ring on a layer stored as ``model``, block
+    by block as the kernel goes (block c's own beams put their two slots, then block c's
+    polygons take theirs): the most slots alive at once, and whether a slot was put where
+    another live one was (slot k lives at k % width), or a polygon found another slot's
+    value in one of its places."""
+    from taichi_shrink.engine import Engine
+
+    first = Engine.first_beams(model)
+    off = np.asarray(model.polygon_beam_offset)
+    si, sj = np.asarray(model.beam_slot_i), np.asarray(model.beam_slot_j)
+    ring, most, clash = {}, 0, False
+    for lo in range(0, model.n_polygons, block):
+        hi = min(lo + block, model.n_polygons)
+        for b in range(first[lo], first[hi]):
+            for k in (si[b], sj[b]):
+                clash |= ring.get(k % width, k) != k
+                ring[k % width] = k
+        most = max(most, len(ring))
+        for k in range(off[lo], off[hi]):
+            clash |= ring.pop(k % width, None) != k
+    return most, clash
+
+
+@pytest.mark.parametrize("L, batch", [(40, 1), (24, 3), (64, 1)])
+def test_the_slot_ring_never_puts_two_live_slots_in_one_place(ti_f64, monkeypatch, L, batch):
+    """The wavefront kernel keeps each step's slots in a ring of ring_width places (a
+    power of two, at least the slots of any lag consecutive blocks): stepped through in
+    numpy block by block as the kernel goes, no slot lands on a live one and every
+    polygon finds its own; a ring one power of two smaller than the most slots alive at
+    once would clash (so the check can fail)."""
+    from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.simulation import Simulation
+
+    monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
+    monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
+    sim = Simulation([RUN.replace(L=L, seed=s) for s in range(batch)], serial=True)
+    e = sim.engine
+    assert e.wave
+    model, lag, (rows, width) = e._store, e.wave_lag[None], e.slot_ring.shape
+    assert rows == e.wave_depth and width == engine_module.ring_width(model, lag)
+    off = np.asarray(model.polygon_beam_offset)
+    ends = np.minimum(np.arange(0, model.n_polygons + 64, 64), model.n_polygons)
+    span = max(off[ends[min(c + lag, len(ends) - 1)]] - off[ends[c]] for c in range(len(ends)))
+    assert width & (width - 1) == 0 and span <= width < 2 * span
+    most, clash = _ring_collision(model, width, 64)
+    assert not clash and most <= span
+    smaller = 1 << ((most - 1).bit_length() - 1)            # below the most alive at once
+    assert _ring_collision(model, smaller, 64)[1]
+
+
+def test_a_layer_too_large_for_the_engines_slot_ring_runs_on_the_team_kernel(ti_f64, monkeypatch):
+    """An engine reloaded with a layer whose slots of one lag do not fit its ring (here a
+    ring built too small on purpose) steps it on the team kernel, in the model's order,
+    with the straightforward step's result bit for bit."""
+    from taichi_shrink.engine import engine as engine_module
+    from taichi_shrink.simulation import Simulation
+
+    monkeypatch.setattr(engine_module, "WAVE_L2_FACTOR", 0)
+    monkeypatch.setattr(engine_module, "WAVE_BLOCK", 64)
+    real = engine_module.ring_width
+    monkeypatch.setattr(engine_module, "ring_width", lambda model, lag: 64)
+    a = Simulation(RUN, serial=True)
+    assert a.engine.wave and a.engine.slot_ring.shape[1] == 64
+    monkeypatch.setattr(engine_module, "ring_width", real)
+    b = Simulation(RUN, engine=a.engine)
+    assert b.engine is a.engine and not b.engine.wave and b.engine._order is None
+    rb = b.run()[0]
+    rf = straight(RUN)
+    np.testing.assert_array_equal(rb.broken_at, rf.broken_at)
+    np.testing.assert_array_equal(rb.data.history["kinetic_energy"], rf.data.history["kinetic_energy"])

@@ -69,6 +69,8 @@ WAVE_SMALL_L2_DEPTH = 8
 WAVE_DEEP_L2 = 2 << 20
 #: a number: that many steps swept together whatever the team (probes); None: the above
 WAVE_DEPTH: int | None = None
+#: the fewest slots per row of the wavefront kernel's slot ring (:func:`ring_width`)
+RING_MIN = 64
 #: the wavefront kernel runs for layers whose fields take at least this many times the
 #: L2 caches of the team's cores (:func:`wave_min_bytes`). Where it starts to beat the team
 #: kernel depends on the CPU: with 2 MiB of L2 per core from L = 256 on two threads (at
@@ -78,8 +80,9 @@ WAVE_DEPTH: int | None = None
 WAVE_L2_FACTOR = 16
 #: a core's L2 cache [bytes] where the machine does not say (Linux's sysfs does)
 WAVE_L2_DEFAULT = 1 << 20
-#: an engine's field bytes per polygon in f64 (1,172 at L = 320: `taichi-shrink bench`),
-#: for :meth:`Engine.wave_plan` of a model without an engine
+#: an engine's field bytes per polygon in f64 before the wavefront kernel's slot ring
+#: (1,172 at L = 320, and 1,180 with the ring: `taichi-shrink bench`), for
+#: :meth:`Engine.wave_plan` of a model without an engine
 FIELD_BYTES_PER_POLYGON = 1172
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
@@ -118,6 +121,20 @@ def wave_min_bytes(team: int) -> int:
     of ``team`` threads: WAVE_L2_FACTOR times the L2 caches of ``team`` cores
     (:func:`~taichi_shrink.runtime.l2_bytes`, else WAVE_L2_DEFAULT each)."""
     return int(WAVE_L2_FACTOR * max(1, int(team)) * _l2())
+
+
+def ring_width(model: Model, lag: int) -> int:
+    """Slots per row of the wavefront kernel's slot ring for a layer stored as ``model``
+    with a lag of ``lag`` blocks: the smallest power of two at least the slots of any
+    ``lag`` consecutive blocks of WAVE_BLOCK polygons, RING_MIN at least. While step m
+    works on block c, its live slots (written by a beam, not yet gathered by the polygon)
+    are those of blocks c ... c + lag - 1, so slot k and k % width never meet two live
+    slots."""
+    off = np.asarray(model.polygon_beam_offset, np.int64)
+    ends = np.minimum(np.arange(0, model.n_polygons + WAVE_BLOCK, WAVE_BLOCK), model.n_polygons)
+    so = off[ends]
+    span = int(np.max(so[np.minimum(np.arange(len(so)) + lag, len(so) - 1)] - so)) if len(so) else 0
+    return max(RING_MIN, 1 << max(span - 1, 0).bit_length())
 
 
 def capacity(n: int) -> int:
@@ -280,6 +297,17 @@ class Engine:
         self.serial = on_cpu if serial is None else bool(serial)
         self.team = self._team_size(team)     # the team kernel compiles for this many threads
         self.wave_depth = wave_depth(self.team)   # steps the wavefront kernel sweeps together
+        #: the wavefront kernel's slots (:meth:`put_slot`): a slot's force lives only from
+        #: its beam's pass to its polygon's in one step, and step m of a launch works on
+        #: the blocks of its lag, so it keeps slot k in slot_ring[m % wave_depth, k %
+        #: ring_width] (:func:`ring_width`), which stays in the caches, instead of in
+        #: slot_force, which streams through memory with the layer. Allocated last, for
+        #: the wavefront kernel where it runs for ``model`` (else one slot).
+        self._plan_bytes = self.field_bytes()
+        self._plan_of = (model, self._plan(model))
+        store, lag, _, _, wave = self._plan_of[1]
+        self.slot_ring = field(vec3, (self.wave_depth, ring_width(store, lag)) if wave and self.serial
+                               else (1, 1))
         self._launched = set()                # the one-launch kernels run (compiled) so far
         self.load(model)
 
@@ -346,19 +374,19 @@ class Engine:
         self.turn_arm = float(np.mean(model.beam_l0)) if B else 1.0
         self.n_beams = B
         self.n_polygons = N
-        # the order the fields store the polygons and beams in: the model's, or, where the
-        # wavefront kernel runs, by levels (engine/order.py), which shortens its lag; the
-        # fields' element k is the model's polygon _order[k], beam _beams[k]
-        self._store, self._order, self._beams = model, None, None
-        lag, self.wave = self.wave_plan(model, self.wave_depth, self.team, self.field_bytes())
-        order = level_order(model) if self.wave and self.serial and self.storage == "levels" else None
+        cached, plan = self._plan_of
+        self._plan_of = (None, None)
+        store, lag, order, beams, wave = plan if cached is model else self._plan(model)
+        if wave and self.serial and (self.slot_ring.shape[0] < self.wave_depth
+                     or ring_width(store, lag) > self.slot_ring.shape[1]):
+            log.debug("the wavefront kernel's slot ring (%s) is too small for this layer: the team "
+                      "kernel runs it", self.slot_ring.shape)
+            store, lag, order, beams, wave = model, self.wave_plan(model, self.wave_depth, self.team,
+                                                                   self._plan_bytes)[0], None, None, False
+        # the fields' element k is the model's polygon _order[k], beam _beams[k]
+        self._store, self._order, self._beams, self.wave = store, order, beams, wave
         if order is not None:
-            stored, beams = storage_model(model, order)
-            lag_s, wave_s = self.wave_plan(stored, self.wave_depth, self.team, self.field_bytes())
-            if wave_s and lag_s < lag:
-                self._store, self._order, self._beams = stored, order, beams
-                self._inv_p, self._inv_b = np.argsort(order), np.argsort(beams)
-                lag, self.wave = lag_s, wave_s
+            self._inv_p, self._inv_b = np.argsort(order), np.argsort(beams)
         # the polygons and the beams in `team` equal shares, one per team thread
         bounds = np.zeros((2, TEAM_MAX + 1), np.int32)
         for row, count in enumerate((N, B)):
@@ -367,6 +395,23 @@ class Engine:
         self._warned = False
         self._upload(self.first_beams(self._store), bounds, lag)
         self.reset()
+
+    def _plan(self, model: Model) -> tuple:
+        """How this engine stores and steps ``model``: (the model as stored, the wavefront
+        kernel's lag [blocks], the polygon and beam orders or None, whether the wavefront
+        kernel runs). The fields store the polygons and beams in the model's order, or,
+        where the wavefront kernel runs, by levels (engine/order.py), which shortens its lag.
+        The fields' bytes are those without the ring of slots (:func:`ring_width`), which
+        is allocated after this plan."""
+        nbytes = self._plan_bytes
+        lag, wave = self.wave_plan(model, self.wave_depth, self.team, nbytes)
+        order = level_order(model) if wave and self.serial and self.storage == "levels" else None
+        if order is not None:
+            stored, beams = storage_model(model, order)
+            lag_s, wave_s = self.wave_plan(stored, self.wave_depth, self.team, nbytes)
+            if wave_s and lag_s < lag:
+                return stored, lag_s, order, beams, wave_s
+        return model, lag, None, None, wave
 
     @staticmethod
     def first_beams(model: Model) -> np.ndarray:
@@ -636,12 +681,12 @@ class Engine:
                     crit = ti.cast(0.0, self.max_criterion.dtype)
                     for b in range(b_lo, b_hi):
                         crit = ti.max(crit, self.beam_step(b, k > 0, exact or k == 1, n, eps, eps_prev, arm,
-                                                           below, P, Q, buf, lab))
+                                                           below, P, Q, buf, lab, 0, False))
                     ti.atomic_max(self.max_criterion[None], crit)
                     ok = self.team_barrier()
                     if ok:
                         for p in range(p_lo, p_hi):
-                            self.advance_polygon(p, k + 1 < count, arm)
+                            self.advance_polygon(p, k + 1 < count, arm, 0, False)
                         ok = self.team_barrier()
                     k += 1
                 if ok:                             # breaking check of the last step
@@ -710,14 +755,14 @@ class Engine:
         crit = ti.cast(0.0, self.max_criterion.dtype)
         for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
             crit = ti.max(crit, self.beam_step(b, m > 0, exact or m == 1, n, eps, eps_prev, arm, below,
-                                               P, Q, buf, lab))
+                                               P, Q, buf, lab, m % ti.static(self.wave_depth), True))
         for p in range(lo, hi):
-            self.advance_polygon(p, m + 1 < count, arm)
+            self.advance_polygon(p, m + 1 < count, arm, m % ti.static(self.wave_depth), True)
         return crit
 
     @ti.func
     def beam_step(self, b, check_prev, judge_all, n, eps, eps_prev, arm, below, P: ti.template(),
-                  Q: ti.template(), buf: ti.template(), lab: ti.template()):
+                  Q: ti.template(), buf: ti.template(), lab: ti.template(), r, ring: ti.template()):
         """The one-launch kernels' beam work of step n: the breaking check of step n - 1
         (when ``check_prev``; from q_corrected), then the beam's force, or its contact
         once broken (P, Q, buf, lab: :meth:`contact_scratch`). Returns the check's
@@ -733,9 +778,9 @@ class Engine:
                       + self.beam_l0[b] * eps_prev)
             if judge_all or travel > self.beam_check_limit[b]:
                 crit = self.judge_beam(b, eps_prev, n - 1, travel, arm, below)
-        self.beam_force(b, eps)                    # intact beams (broken ones: the contact, or zero)
+        self.beam_force(b, eps, r, ring)           # intact beams (broken ones: the contact, or zero)
         if ti.static(self.contacts):
-            self.contact_force(b, P, Q, buf, lab)   # broken beams
+            self.contact_force(b, P, Q, buf, lab, r, ring)   # broken beams
         return crit
 
     @ti.func
@@ -748,11 +793,11 @@ class Engine:
         ti.atomic_max(self.max_criterion[None], crit)
 
     @ti.func
-    def advance_polygon(self, p, predict_next, arm):
+    def advance_polygon(self, p, predict_next, arm, r, ring: ti.template()):
         """The team kernel's polygon work of a step: gather, correct, keep the corrected
         position for the breaking check and add the step's path to the odometer (``arm``
         [cm] weighs the turn), predict the next step (when there is one)."""
-        self.integrate_polygon(p, self.gather_polygon(p))
+        self.integrate_polygon(p, self.gather_polygon(p, r, ring))
         q = self.q[0][p]
         dq = q - self.q_corrected[p]
         path = ti.cast(ti.abs(dq[0]) + ti.abs(dq[1]) + ti.abs(dq[2]) * arm, ti.f64)
@@ -800,7 +845,7 @@ class Engine:
         """Corotational Timoshenko force and torque of every intact beam (MODEL §2)."""
         ti.loop_config(serialize=self.serial)
         for b in range(self.size[1]):
-            self.beam_force(b, eps)
+            self.beam_force(b, eps, 0, False)
 
     @ti.kernel
     def contact_forces(self):
@@ -809,14 +854,14 @@ class Engine:
         for b in range(self.size[1]):
             if not self.beam_intact[b]:            # a work space only for a broken beam's contact
                 P, Q, buf, lab = self.contact_scratch()
-                self.contact_force(b, P, Q, buf, lab)
+                self.contact_force(b, P, Q, buf, lab, 0, False)
 
     @ti.kernel
     def gather_forces(self):
         """Each polygon sums its beams (in beam order), substrate spring and damping."""
         ti.loop_config(serialize=self.serial)
         for p in range(self.size[0]):
-            self.polygon_force[p] = self.gather_polygon(p)
+            self.polygon_force[p] = self.gather_polygon(p, 0, False)
 
     @ti.kernel
     def integrate(self):
@@ -853,7 +898,7 @@ class Engine:
                 self.q[0][p] = self.q[0][p] + self.q[1][p]
 
     @ti.func
-    def beam_force(self, b, eps):
+    def beam_force(self, b, eps, r, ring: ti.template()):
         """Beam b's force and torque on its polygons into their slots (MODEL §2); a broken
         beam's slots get its contact (:meth:`contact_force`), or zero without contacts."""
         if self.beam_intact[b]:
@@ -862,11 +907,30 @@ class Engine:
                                                     self.beam_l0[b], eps)
             f_i, f_j = timoshenko_beam(n, ell, l, th_i, th_j, self.beam_Db[b],
                                        self.beam_beta[b], self.beam_d[b])
-            self.slot_force[self.beam_slot_i[b]] = f_i
-            self.slot_force[self.beam_slot_j[b]] = f_j
+            self.put_slot(self.beam_slot_i[b], f_i, r, ring)
+            self.put_slot(self.beam_slot_j[b], f_j, r, ring)
         elif ti.static(not self.contacts):
-            self.slot_force[self.beam_slot_i[b]] = ti.Vector([0.0, 0.0, 0.0])
-            self.slot_force[self.beam_slot_j[b]] = ti.Vector([0.0, 0.0, 0.0])
+            self.put_slot(self.beam_slot_i[b], ti.Vector([0.0, 0.0, 0.0]), r, ring)
+            self.put_slot(self.beam_slot_j[b], ti.Vector([0.0, 0.0, 0.0]), r, ring)
+
+    @ti.func
+    def put_slot(self, k, f, r, ring: ti.template()):
+        """Slot k's force and torque: into slot_force, or where ``ring`` into row r of the
+        wavefront kernel's slot_ring."""
+        if ti.static(ring):
+            self.slot_ring[r, k & ti.static(self.slot_ring.shape[1] - 1)] = f
+        else:
+            self.slot_force[k] = f
+
+    @ti.func
+    def get_slot(self, k, r, ring: ti.template()):
+        """Slot k (:meth:`put_slot`)."""
+        f = ti.Vector([0.0, 0.0, 0.0])
+        if ti.static(ring):
+            f = self.slot_ring[r, k & ti.static(self.slot_ring.shape[1] - 1)]
+        else:
+            f = self.slot_force[k]
+        return f
 
     @ti.func
     def contact_scratch(self):
@@ -933,7 +997,8 @@ class Engine:
                 - (qj[0] * n[0] + qj[1] * n[1]) - behind_j)
 
     @ti.func
-    def contact_force(self, b, P: ti.template(), Q: ti.template(), buf: ti.template(), lab: ti.template()):
+    def contact_force(self, b, P: ti.template(), Q: ti.template(), buf: ti.template(), lab: ti.template(), r,
+                      ring: ti.template()):
         """Contact of the two polygons of a broken beam (MODEL §3), zero when apart (P, Q,
         buf, lab: :meth:`contact_scratch`)."""
         if not self.beam_intact[b]:
@@ -941,8 +1006,8 @@ class Engine:
             f_j = ti.Vector([0.0, 0.0, 0.0])
             if self.may_touch(b):
                 f_i, f_j = self.overlap_force(b, P, Q, buf, lab)
-            self.slot_force[self.beam_slot_i[b]] = f_i
-            self.slot_force[self.beam_slot_j[b]] = f_j
+            self.put_slot(self.beam_slot_i[b], f_i, r, ring)
+            self.put_slot(self.beam_slot_j[b], f_j, r, ring)
 
     @ti.func
     def pair_turns(self, b):
@@ -1052,12 +1117,12 @@ class Engine:
                                self.polygon_inertia[p] * v[2]])
 
     @ti.func
-    def gather_polygon(self, p):
+    def gather_polygon(self, p, r, ring: ti.template()):
         """The total force and torque on polygon p: its beams' slots in order, substrate,
         damping."""
         f = ti.Vector([0.0, 0.0, 0.0])
         for k in range(self.polygon_beam_offset[p], self.polygon_beam_offset[p + 1]):
-            f += self.slot_force[k]
+            f += self.get_slot(k, r, ring)
         f += self.substrate_force(p, self.q[0][p])
         f += self.damping_force(p, self.q[1][p] * self.inv_dt)
         return f
