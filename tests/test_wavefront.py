@@ -33,14 +33,15 @@ def _fresh_taichi(ti_f64):
 
 
 @pytest.mark.parametrize("team, L, block, depth",
-                         [(1, 40, 64, 4), (1, 40, 64, 8), (2, 40, 64, None), (2, 64, None, None)])
+                         [(1, 40, 64, 4), (1, 40, 64, 8), (2, 40, 64, 8), (2, 40, 8, 16), (2, 64, None, 8)])
 def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, monkeypatch, team, L, block,
                                                                        depth):
     """The wavefront kernel (several steps swept through the layer together, for large
     layers, which the engine stores by levels), here on small layers (blocks of 64
-    polygons at L = 40, and the kernel's own block size at L = 64, so that the layer
-    has enough blocks for the sweep), one thread sweeping 4 or 8 steps (what it sweeps
-    with a large or a small L2 cache) and a team of two its 8, against the
+    polygons at L = 40, of 8 for a sweep of 16 steps, and the kernel's own block size
+    at L = 64, so that the layer has enough blocks for the sweep), one thread sweeping 4
+    or 8 steps and a team of two 8 or 16 (what they sweep with a large or a small L2
+    cache), against the
     straightforward step in the model's order: the same broken_at, breaking steps and
     kinetic energies, bit for bit, in f64."""
     from taichi_shrink.engine import Engine
@@ -58,7 +59,7 @@ def test_wavefront_kernel_agrees_exactly_with_the_straightforward_step(ti_f64, m
     assert np.isfinite(ref.broken_at).sum() > 100               # a real crack pattern
     sim = Simulation([p], serial=True, team=team)
     assert sim.engine.wave and sim.engine.team == team
-    assert sim.engine.wave_depth == (depth or 8)
+    assert sim.engine.wave_depth == depth and sim.engine.slot_ring.shape[0] == depth
     # stored by levels (engine/order.py), which shortens the lag
     assert sim.engine._order is not None and sim.engine.wave_lag[None] < Engine.wave_plan(sim.model)[0]
     wave = sim.run()[0]
@@ -113,7 +114,7 @@ def test_wavefront_schedule_orders_every_shared_polygon(L, batch, size, storage)
     for q in range(N):                                   # a polygon's own beams
         assert np.all(bi[first[q]:first[q + 1]] == q)
     size = engine_module.WAVE_BLOCK if size is None else size
-    depth = engine_module.wave_depth(2)                  # a team of 2 threads sweeps 8 steps
+    depth = 8                                            # as a team of 2 threads with 2 MiB of L2
     lag = 1 + -(-reach(model.beam_i, model.beam_j) // size)       # Engine.wave_plan's, for this size
     if size == engine_module.WAVE_BLOCK:
         assert lag == Engine.wave_plan(model)[0]
@@ -302,8 +303,7 @@ def test_wavefront_threshold_is_sixteen_l2_caches_per_team_thread(monkeypatch):
 
 def test_wavefront_depth_is_four_steps_per_thread_and_eight_below_2_mib_of_l2(monkeypatch):
     """The wavefront kernel sweeps four steps per team thread together; where a core's L2
-    is below 2 MiB (or not known: 1 MiB assumed), at least eight; WAVE_DEPTH overrides
-    both."""
+    is below 2 MiB (or not known: 1 MiB assumed), eight; WAVE_DEPTH overrides both."""
     import taichi_shrink.runtime as runtime
     from taichi_shrink.engine import engine as engine_module
     from taichi_shrink.engine.engine import wave_depth
@@ -311,9 +311,9 @@ def test_wavefront_depth_is_four_steps_per_thread_and_eight_below_2_mib_of_l2(mo
     monkeypatch.setattr(runtime, "l2_bytes", lambda: 2048 * 1024)
     assert [wave_depth(t) for t in (1, 2, 4)] == [4, 8, 16]
     monkeypatch.setattr(runtime, "l2_bytes", lambda: 2048 * 1024 - 1)
-    assert [wave_depth(t) for t in (1, 2, 4)] == [8, 8, 16]
+    assert [wave_depth(t) for t in (1, 2, 4)] == [8, 16, 32]
     monkeypatch.setattr(runtime, "l2_bytes", lambda: 512 * 1024)
-    assert [wave_depth(t) for t in (1, 2, 4)] == [8, 8, 16]
+    assert [wave_depth(t) for t in (1, 2, 4)] == [8, 16, 32]
     monkeypatch.setattr(runtime, "l2_bytes", lambda: None)
     assert wave_depth(1) == 8
     monkeypatch.setattr(engine_module, "WAVE_DEPTH", 4)

@@ -61,11 +61,12 @@ WAVE_BLOCK = 128
 #: 2 threads: x1.12 over 4 at L = 320, and 16 no faster: entry 47; 4 on 1 thread: x1.02
 #: over 8 at L = 320 and 256 with 2 MiB of L2 per core: entry 62)
 WAVE_STEPS_PER_THREAD = 4
-#: but at least WAVE_SMALL_L2_DEPTH steps where a core's L2 cache is below WAVE_DEEP_L2
+#: but WAVE_SMALL_L2_STEPS per thread where a core's L2 cache is below WAVE_DEEP_L2
 #: [bytes]: there one thread's band of four steps (~2,000 polygons, ~2.2 MB) is in the L3
 #: cache anyway, and eight steps read the layer from memory half as often (x1.02-1.08 on
-#: 1 thread at L = 104 to 320 with 512 KiB: entry 71)
-WAVE_SMALL_L2_DEPTH = 8
+#: 1 thread at L = 104 to 320 with 512 KiB: entry 71; on 2 threads, with the slots in
+#: a ring: entry 90)
+WAVE_SMALL_L2_STEPS = 8
 WAVE_DEEP_L2 = 2 << 20
 #: a number: that many steps swept together whatever the team (probes); None: the above
 WAVE_DEPTH: int | None = None
@@ -105,15 +106,13 @@ def _l2() -> int:
 
 def wave_depth(team: int) -> int:
     """Steps the wavefront kernel of a team of ``team`` threads sweeps through the layer
-    together: WAVE_STEPS_PER_THREAD per thread, at least WAVE_SMALL_L2_DEPTH where a core's
+    together: WAVE_STEPS_PER_THREAD per thread, WAVE_SMALL_L2_STEPS where a core's
     L2 is below WAVE_DEEP_L2 (:func:`~taichi_shrink.runtime.l2_bytes`, else
     WAVE_L2_DEFAULT), or WAVE_DEPTH where it is set. The schedule changes no result."""
     if WAVE_DEPTH is not None:
         return int(WAVE_DEPTH)
-    depth = WAVE_STEPS_PER_THREAD * max(1, int(team))
-    if _l2() < WAVE_DEEP_L2:
-        depth = max(depth, WAVE_SMALL_L2_DEPTH)
-    return depth
+    steps = WAVE_SMALL_L2_STEPS if _l2() < WAVE_DEEP_L2 else WAVE_STEPS_PER_THREAD
+    return steps * max(1, int(team))
 
 
 def wave_min_bytes(team: int) -> int:
