@@ -12,7 +12,11 @@ loads it (a sudden strain of 0.8 eps_th and 500 steps), and their launches alter
 least four of them, the order reversed every round), so that the
 machine's drift, which moves one size's separate runs by tens of per cent, hits all
 sizes within seconds of each other; prints each size's median and the median and
-quartiles of its per-round ratio to the fastest size's.
+quartiles of its per-round ratio to the fastest size's, and on two threads or more the
+round trip between two threads (:func:`taichi_shrink.engine.latency.round_trip_ns`)
+before the rounds and after each, with every round's rates: a small layer's rate on two
+threads moves with the round trip, which the host of a virtual machine changes when it
+moves its CPUs.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
     import taichi as ti
 
     import taichi_shrink
+    from taichi_shrink.engine.latency import round_trip_ns
     from taichi_shrink.params import Params
     from taichi_shrink.simulation import Simulation
 
@@ -56,6 +61,7 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
         steps = max(4 * depth, int(beam_steps / sim.model.n_beams) // depth * depth)
         sims[L] = [sim, 500, eps, steps]
     rates: dict[int, list[float]] = {L: [] for L in sizes}
+    trips = [round_trip_ns()]
     for r in range(rounds):
         for L in (sizes if r % 2 == 0 else sizes[::-1]):
             sim, n, eps, steps = sims[L]
@@ -65,6 +71,7 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
             ti.sync()
             rates[L].append(sim.model.n_beams * steps / (time.perf_counter() - t0))
             sims[L][1] = n + steps
+        trips.append(round_trip_ns())
     med = {L: float(np.median(v)) for L, v in rates.items()}
     top = max(med, key=med.get)
     print(f"| L | kernel | median (M beam-steps/s) | per-round ratio to L = {top}: median (quartiles) |")
@@ -75,6 +82,11 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
         kernel = "wavefront" if sims[L][0].engine.wave else "team"
         print(f"| {L} | {kernel} | {med[L] / 1e6:.1f} | {np.median(ratio):.3f} ({q1:.3f}–{q3:.3f}) |")
     print(f"\nfastest / slowest median: {max(med.values()) / min(med.values()):.2f}")
+    if trips[0] is not None:
+        print("two threads' round trip before the rounds and after each [ns] (engine/latency.py): "
+              + ", ".join(f"{t:.0f}" for t in trips))
+        print("per round, L = " + ", ".join(str(L) for L in sizes) + " [M beam-steps/s]: "
+              + "; ".join(", ".join(f"{rates[L][r] / 1e6:.1f}" for L in sizes) for r in range(rounds)))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -69,6 +69,7 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
 
     from .params import Params
     from .runtime import init
+    from .engine.latency import round_trip_ns
     from .simulation import Simulation
     for name, v, lo in (("L", L, 3), ("batch", batch, 1), ("steps", steps, 1), ("warmup", warmup, 0),
                         ("threads", threads, 0)):
@@ -99,7 +100,10 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
            # the process's CPU time over the wall time of the timed steps: the team's threads
            # spin while they wait, so below the team's size they lost their cores to other work
            "cores_used": cpu / wall,
-           "machine": platform.machine(), **machine_info()}
+           "machine": platform.machine(), **machine_info(),
+           # two of the team's threads hearing from each other [ns] (engine/latency.py): a
+           # small layer's rate on two threads moves with it
+           "round_trip_ns": round_trip_ns() if eng.serial and eng.team > 1 else None}
     if baseline:
         ref = _reference_module()
         q = eng.get_q(0)
@@ -162,7 +166,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                  f"ratio {res['ratio_vs_numpy']:.1f}x; lean numpy bond step without contacts "
                  f"{res['numpy_bonds_beam_steps_per_s'] / 1e6:.2f} M, ratio {res['ratio_vs_numpy_bonds']:.1f}x")
     print(line)
-    print(f"on {describe_machine(res)}")
+    print(f"on {describe_machine(res)}" + (f"; threads' round trip {res['round_trip_ns']:.0f} ns"
+                                            if res.get("round_trip_ns") else ""))
     if args.json:
         with atomic_write(args.json) as tmp:
             Path(tmp).write_text(json.dumps(res, indent=1))

@@ -120,6 +120,8 @@ def test_bench_writes_its_throughput_and_the_numpy_ratio(ti_f64, tmp_path, capsy
     assert res["numpy_bonds_steps_per_s"] * res["beams"] == pytest.approx(res["numpy_bonds_beam_steps_per_s"])
     assert 0 < res["cores_used"] <= THREADS + 0.5
     assert res["cpu"] and res["cores"] >= 1 and all(c["size_kib"] > 0 for c in res["caches"])
+    # the threads' round trip (engine/latency.py), where a team of two or more steps
+    assert (res["round_trip_ns"] is None) == (THREADS == 1) and (THREADS == 1 or res["round_trip_ns"] > 0)
     printed = capsys.readouterr().out
     assert "M beam-steps/s" in printed and "cores used" in printed and "ratio" in printed
     assert "lean numpy bond step" in printed

@@ -37,3 +37,24 @@ def test_a_team_sharing_its_cores_warns(threads):
         got = float(r.stderr.split("threads got ")[1].split()[0])
         assert got < 1.5                             # one core between the two
         assert "--threads" in r.stderr
+
+
+def test_two_threads_take_turns_on_the_round_trip_counter(ti_f64):
+    """engine/latency.py: the two threads of a 2-thread runtime each add 1 to the counter
+    n times, taking turns (the counter ends at 2 n, and no thread gave up waiting), and
+    round_trip_ns gives the time of one turn; with one thread there is no one to answer,
+    and it says so (None) instead of waiting."""
+    import taichi_shrink as ts
+    from taichi_shrink.engine import latency
+    from workers import THREADS
+
+    ts.init(arch="cpu", threads=max(THREADS, 2), precision="f64")    # restarts only if more threads
+    import taichi as ti
+    flag = ti.field(ti.i32, 2)
+    latency._ping_pong(flag, 1000)
+    assert (flag[0], flag[1]) == (2000, 0)
+    t = latency.round_trip_ns(1000)
+    assert t is not None and 0 < t < 1e8
+    ts.init(arch="cpu", threads=1, precision="f64", force=True)
+    assert latency.round_trip_ns(1000) is None
+    ts.init(arch="cpu", threads=THREADS, precision="f64", force=True)
