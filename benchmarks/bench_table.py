@@ -104,6 +104,7 @@ def summary(per: list[dict]) -> dict:
     r["beam_steps_per_s"] = median
     r["beam_steps_per_s_rounds"] = [x["beam_steps_per_s"] for x in per]
     r["steps_per_s_rounds"] = [x["steps_per_s"] for x in per]
+    r["round_trip_ns_rounds"] = [x.get("round_trip_ns") for x in per]
     for x in per:
         for key in ("ratio_vs_numpy", "numpy_beam_steps_per_s"):
             if key in x:
@@ -124,6 +125,11 @@ def write_table(rows: list[dict], rounds: int, out: str) -> None:
     if rows and "cpu" in rows[0]:                 # rows saved before the machine was recorded lack it
         from taichi_shrink.bench import describe_machine
         lines = [f"Measured on {describe_machine(rows[0])}.", ""] + lines
+    trips = sorted(t for r in rows for t in r.get("round_trip_ns_rounds", []) if t)
+    if trips:                                     # taichi-shrink bench's, where a team of two stepped
+        lines = lines[:-2] + [f"Two threads' round trip (engine/latency.py) after the runs of a team of "
+                              f"two or more: {trips[0]:.0f}–{trips[-1]:.0f} ns, median "
+                              f"{statistics.median(trips):.0f} ns ({len(trips)} runs).", ""] + lines[-2:]
     for r in rows:
         rates = sorted(r["beam_steps_per_s_rounds"])
         ratio = f"{r['ratio_vs_numpy']:.0f}x ({r['numpy_beam_steps_per_s'] / 1e6:.2f} M)" if "ratio_vs_numpy" in r else ""
