@@ -418,7 +418,8 @@ def test_an_engine_loads_and_resets_its_fields_as_the_model_holds_them(layer10):
     """Engine._upload puts the static layer into the fields by one kernel (tables of
     columns) and Engine.reset the state: every field equals the model's array, padded
     with zeros to its capacity, in its precision (polygon_kick: dt^2 / 2m and dt^2 / 2J
-    of the free polygons, 0 for the fixed ones); the state is at rest, every beam
+    of the free polygons, 0 for the fixed ones; polygon_drag: gamma m / dt and gamma J /
+    dt); the state is at rest, every beam
     intact, no break. Also for a layer without beams (one polygon), which steps."""
     e = layer10["engine"]
     m = e._store
@@ -432,6 +433,13 @@ def test_an_engine_loads_and_resets_its_fields_as_the_model_holds_them(layer10):
                 want = np.zeros((m.n_polygons, 2))
                 want[free] = e.dt ** 2 / 2 / np.stack([m.polygon_mass, m.polygon_inertia], axis=1)[free]
                 assert free.sum() > 0 and (~free).sum() > 0
+                np.testing.assert_allclose(got[:len(want)], want, rtol=1e-15, atol=0, err_msg=name)
+                assert not np.any(got[len(want):]), name
+                continue
+            if name == "polygon_drag":                 # gamma m / dt, gamma J / dt
+                want = np.asarray(m.polygon_gamma)[:, None] / e.dt * np.stack([m.polygon_mass, m.polygon_inertia],
+                                                                               axis=1)
+                assert np.all(want > 0)
                 np.testing.assert_allclose(got[:len(want)], want, rtol=1e-15, atol=0, err_msg=name)
                 assert not np.any(got[len(want):]), name
                 continue

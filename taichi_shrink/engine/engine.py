@@ -82,9 +82,9 @@ WAVE_L2_FACTOR = 16
 #: a core's L2 cache [bytes] where the machine does not say (Linux's sysfs does)
 WAVE_L2_DEFAULT = 1 << 20
 #: an engine's field bytes per polygon in f64 before the wavefront kernel's slot ring
-#: (1,172 at L = 320, and 1,180 with the ring: `taichi-shrink bench`), for
+#: (1,164 at L = 320, and 1,180 with the ring on two threads: `taichi-shrink bench`), for
 #: :meth:`Engine.wave_plan` of a model without an engine
-FIELD_BYTES_PER_POLYGON = 1172
+FIELD_BYTES_PER_POLYGON = 1164
 #: spins a team thread waits at a barrier before it gives up (~tens of seconds)
 TEAM_PATIENCE = 1 << 30
 #: the team's launches of at least TEAM_WATCH_LAUNCH s are watched over windows of
@@ -220,15 +220,15 @@ class Engine:
         vec2, vec3 = ti.types.vector(2, real), ti.types.vector(3, real)
         # ---- static layer
         self.polygon_r0 = field(vec2, N)
-        self.polygon_mass = field(real, N)
-        self.polygon_inertia = field(real, N)
         #: (N,) vec2 [s^2 / g, s^2 / (g cm^2)], dt^2 / (2 m) and dt^2 / (2 J): a force's
         #: and a torque's share of the Gear corrector's scaled second derivative
         self.polygon_kick = field(vec2, N)
+        #: (N,) vec2 [g / s^2, g cm^2 / s^2], gamma m / dt and gamma J / dt: the damping
+        #: force's and torque's factors of the scaled first derivative q[1] = v dt
+        self.polygon_drag = field(vec2, N)
         self.polygon_free = field(ti.i32, N)
         self.polygon_sample = field(ti.i32, N)
         self.polygon_Ds = field(real, N)
-        self.polygon_gamma = field(real, N)
         self.polygon_vert_offset = field(ti.i32, N + 1)
         self.polygon_vert_rel = field(vec2, capacity(V))
         self.polygon_beam_offset = field(ti.i32, N + 1)
@@ -468,10 +468,9 @@ class Engine:
 
     #: the static layer's arrays, by length: the polygons', the polygons' offsets (one more),
     #: the vertices', the beams'; each of real or of integer numbers, in the model's names
-    #: (polygon_first_beam: :meth:`first_beams`; polygon_kick: from the masses, moments of
-    #: inertia and the time step)
-    UPLOAD = (("polygon", ("polygon_r0", "polygon_mass", "polygon_inertia", "polygon_kick", "polygon_Ds",
-                           "polygon_gamma"),
+    #: (polygon_first_beam: :meth:`first_beams`; polygon_kick and polygon_drag: from the
+    #: masses, moments of inertia, damping rates and the time step)
+    UPLOAD = (("polygon", ("polygon_r0", "polygon_kick", "polygon_drag", "polygon_Ds"),
                ("polygon_free", "polygon_sample")),
               ("offset", (), ("polygon_vert_offset", "polygon_beam_offset", "polygon_first_beam")),
               ("vertex", ("polygon_vert_rel",), ()),
@@ -490,7 +489,10 @@ class Engine:
         kick = np.zeros((m.n_polygons, 2))
         kick[free, 0] = self.half_dt2 / np.asarray(m.polygon_mass)[free]
         kick[free, 1] = self.half_dt2 / np.asarray(m.polygon_inertia)[free]
-        derived = {"polygon_first_beam": first, "polygon_kick": kick}
+        gamma = np.asarray(m.polygon_gamma, np.float64)
+        drag = np.stack([gamma * np.asarray(m.polygon_mass), gamma * np.asarray(m.polygon_inertia)],
+                        axis=1) * self.inv_dt if m.n_polygons else np.zeros((0, 2))
+        derived = {"polygon_first_beam": first, "polygon_kick": kick, "polygon_drag": drag}
         arrays, spec = [], []
         for _, reals, ints in self.UPLOAD:
             for names, dtype in ((reals, np.float64), (ints, np.int32)):
@@ -1109,11 +1111,11 @@ class Engine:
         return -self.polygon_Ds[p] * ti.Vector([u[0], u[1], 0.0])
 
     @ti.func
-    def damping_force(self, p, v):
-        """F^d = -gamma m v, M^d = -gamma J omega (MODEL §3)."""
-        g = self.polygon_gamma[p]
-        return -g * ti.Vector([self.polygon_mass[p] * v[0], self.polygon_mass[p] * v[1],
-                               self.polygon_inertia[p] * v[2]])
+    def damping_force(self, p, q1):
+        """F^d = -gamma m v, M^d = -gamma J omega (MODEL §3), from the scaled first
+        derivative q1 = (v, omega) dt: -(gamma m / dt) q1 (polygon_drag)."""
+        c = self.polygon_drag[p]
+        return -ti.Vector([c[0] * q1[0], c[0] * q1[1], c[1] * q1[2]])
 
     @ti.func
     def gather_polygon(self, p, r, ring: ti.template()):
@@ -1123,7 +1125,7 @@ class Engine:
         for k in range(self.polygon_beam_offset[p], self.polygon_beam_offset[p + 1]):
             f += self.get_slot(k, r, ring)
         f += self.substrate_force(p, self.q[0][p])
-        f += self.damping_force(p, self.q[1][p] * self.inv_dt)
+        f += self.damping_force(p, self.q[1][p])
         return f
 
     @ti.func
