@@ -84,7 +84,7 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
     print(f"\nfastest / slowest median: {max(med.values()) / min(med.values()):.2f}")
     if trips[0] is not None:
         print("two threads' round trip before the rounds and after each [ns] (engine/latency.py): "
-              + ", ".join(f"{t:.0f}" for t in trips))
+              + ", ".join("—" if t is None else f"{t:.0f}" for t in trips))
         print("per round, L = " + ", ".join(str(L) for L in sizes) + " [M beam-steps/s]: "
               + "; ".join(", ".join(f"{rates[L][r] / 1e6:.1f}" for L in sizes) for r in range(rounds)))
 

@@ -22,7 +22,8 @@ functions in two passes per step, shared by a team of threads that wait for each
 a spin barrier; for large layers (:meth:`Engine.wave_plan`) the *wavefront kernel*
 (:meth:`Engine._advance_wave`), which sweeps several steps through the layer together;
 for it the fields store the polygons and beams by levels (:mod:`.order`: a shorter lag),
-while everything the engine reads in and gives out stays in the model's order.
+while everything the engine reads in and gives out stays in the model's order, and each
+step in flight keeps its beams' forces in a small ring (``Engine.slot_ring``).
 The one-launch kernels skip the breaking check of a beam that surely holds: one that has
 not travelled its allowance since it was last judged (:meth:`Engine.beam_step`,
 :func:`~.physics.check_allowance`): they judge the beams near their thresholds at every
@@ -377,7 +378,7 @@ class Engine:
         self._plan_of = (None, None)
         store, lag, order, beams, wave = plan if cached is model else self._plan(model)
         if wave and self.serial and (self.slot_ring.shape[0] < self.wave_depth
-                     or ring_width(store, lag) > self.slot_ring.shape[1]):
+                                     or ring_width(store, lag) > self.slot_ring.shape[1]):
             log.debug("the wavefront kernel's slot ring (%s) is too small for this layer: the team "
                       "kernel runs it", self.slot_ring.shape)
             store, lag, order, beams, wave = model, self.wave_plan(model, self.wave_depth, self.team,
@@ -1367,7 +1368,9 @@ class Engine:
             out[b] = code
 
     def beam_end_forces(self) -> np.ndarray:
-        """(B, 2, 3) force/torque of each beam (or contact) on its ends i and j."""
+        """(B, 2, 3) force/torque of each beam (or contact) on its ends i and j, as the
+        last :meth:`compute_forces`, :meth:`step` or team-kernel launch left them in
+        slot_force (the wavefront kernel keeps its slots in slot_ring)."""
         m = self._store
         sf = self.slot_force.to_numpy().astype(np.float64)
         return self.beams_in_model_order(np.stack([sf[m.beam_slot_i], sf[m.beam_slot_j]], axis=1))

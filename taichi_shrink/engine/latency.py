@@ -5,7 +5,7 @@ polygons and slots along the border of their ranges, so a small layer's step cos
 of these round trips on top of its arithmetic. On a virtual machine the two CPUs it
 shows may lie on one core complex of the host, sharing an L3 cache, or on two, and the
 host may move them while a process runs: on the AMD EPYC of benchmarks/OPTIMISATION.md
-the round trip measured ~0.1 µs at some times and ~0.45 µs at others, and an L = 20
+the round trip measured ~0.15–0.18 µs at some times and ~0.41–0.55 µs at others, and an L = 20
 layer's rate on two threads moved with it while large layers' did not
 (OPTIMISATION.md 91). :func:`round_trip_ns` measures it where a timing is taken, so that
 timings are read with it.
