@@ -8,7 +8,9 @@ quartiles of the per-round ratio.
 The layer is loaded like ``taichi-shrink bench`` does (a sudden strain of 0.8 eps_th and
 500 steps, so that beams break and cracks are open); each launch runs about
 ``--beam-steps`` beam-steps (a multiple of the wavefront kernel's depth). Both engines must end in
-the same state, bit for bit, which is checked.
+the same state, bit for bit, which is checked. The wavefront kernel's engine is built as
+where it runs by default (the layer stored by levels, its ring of slots sized for it),
+also for sizes the threshold leaves to the team kernel.
 """
 
 from __future__ import annotations
@@ -118,13 +120,17 @@ def main(argv: list[str] | None = None) -> int:
     for L in (int(x) for x in args.L.split(",")):
         sim, eps = bench_layer(L, args.batch, args.threads)
         default = sim.engine.wave
-        lag = int(sim.engine.wave_lag[None])      # the engine's (a large layer stored by levels)
-        engines = {"wave": twin_engine(sim, args.threads), "team": sim.engine}
-        blocks = -(-sim.model.n_polygons // engine_module.WAVE_BLOCK)
-        if blocks < engines["wave"].wave_depth * lag:
+        # the wavefront engine built as if the layer were large enough for it (stored by
+        # levels, its slot ring sized), whatever the threshold says for this size
+        factor, engine_module.WAVE_L2_FACTOR = engine_module.WAVE_L2_FACTOR, 0
+        try:
+            engines = {"wave": twin_engine(sim, args.threads), "team": sim.engine}
+        finally:
+            engine_module.WAVE_L2_FACTOR = factor
+        if not engines["wave"].wave:
             print(f"| {L} | no | (too few blocks for the wavefront) | | | |")
             continue
-        engines["wave"].wave, engines["team"].wave = True, False
+        engines["team"].wave = False
         t = race(engines, sim.model.n_beams, eps, args, L)
         print(f"| {L} | {'yes' if default else 'no'} | " + ratio_cells(t, "wave", "team"), flush=True)
     return 0

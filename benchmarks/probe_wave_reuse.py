@@ -15,7 +15,10 @@ A lag below the layer's own (the engine's, for the layer stored by levels: engin
 lets blocks of neighbouring steps race over shared polygons: those launches compute
 wrong states and are timed only, for the work they do is the same. A thread's band of
 the layer is about (depth / threads) x lag blocks of WAVE_BLOCK polygons; the layer is read from
-memory about once per depth / threads steps.
+memory about once per depth / threads steps. The wavefront kernel keeps each step's
+slots in a ring sized for the layer's own lag (``Engine.slot_ring``): longer lags, whose
+live slots would not fit it, are left out (the default ``--lags`` predate the ring and
+the layer stored by levels, whose lag at L = 320 is 4).
 """
 
 from __future__ import annotations
@@ -63,13 +66,21 @@ def main(argv: list[str] | None = None) -> int:
         for d in depths:
             engine_module.WAVE_DEPTH = d          # read when the kernel compiles (its first launch)
             e = Engine(model, p.dt, p.integrator, p.tension_only, p.contacts, serial=True, team=args.threads)
-            e.wave = True
+            if not e.wave:
+                raise SystemExit(f"L = {args.L}: the wavefront kernel does not run this layer at depth {d}")
             e.advance(0, d, 0.0, eps)
             ti.sync()
             engines[d] = e
     finally:
         engine_module.WAVE_DEPTH = default_depth
-    cases = [(d, g) for d in depths for g in lags if d * g <= blocks]
+    # a lag longer than the layer's own needs more slots per step than the engine's ring
+    # holds (Engine.slot_ring, sized for the layer's lag): those cases are left out
+    fits = {(d, g): engine_module.ring_width(engines[d]._store, g) <= engines[d].slot_ring.shape[1]
+            for d in depths for g in lags}
+    left = [c for c, ok in fits.items() if not ok]
+    if left:
+        print(f"left out (lag longer than the slot ring holds): {left}")
+    cases = [(d, g) for d in depths for g in lags if d * g <= blocks and fits[(d, g)]]
     rates: dict[tuple[int, int], list[float]] = {c: [] for c in cases}
     B = model.n_beams
     for r in range(args.rounds):

@@ -391,3 +391,22 @@ def test_a_layer_too_large_for_the_engines_slot_ring_runs_on_the_team_kernel(ti_
     rf = straight(RUN)
     np.testing.assert_array_equal(rb.broken_at, rf.broken_at)
     np.testing.assert_array_equal(rb.data.history["kinetic_energy"], rf.data.history["kinetic_energy"])
+
+
+def test_the_wavefront_kernel_switched_on_without_a_ring_for_it_refuses_to_step(ti_f64):
+    """An engine planned for the team kernel has a slot ring of one slot: switching its
+    wavefront kernel on by hand (Engine.wave, as a benchmark might) stops with an error
+    that says why, before a step, instead of mixing the slots of different polygons."""
+    from taichi_shrink.simulation import Simulation
+
+    sim = Simulation(RUN, serial=True)
+    e = sim.engine
+    assert not e.wave and e.slot_ring.shape == (1, 1)
+    q = e.get_q(0).copy()
+    e.wave = True
+    with pytest.raises(RuntimeError, match="slot ring"):
+        e.advance(0, e.wave_depth, 0.0, 1e-3)
+    np.testing.assert_array_equal(e.get_q(0), q)        # nothing stepped
+    e.wave = False
+    e.advance(0, 8, 0.0, 1e-3)                           # the team kernel steps it
+    assert not np.array_equal(e.get_q(0), q)

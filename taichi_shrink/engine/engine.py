@@ -385,6 +385,7 @@ class Engine:
                                                                    self._plan_bytes)[0], None, None, False
         # the fields' element k is the model's polygon _order[k], beam _beams[k]
         self._store, self._order, self._beams, self.wave = store, order, beams, wave
+        self._ring_fits: dict[int, bool] = {}     # by lag (_check_ring)
         if order is not None:
             self._inv_p, self._inv_b = np.argsort(order), np.argsort(beams)
         # the polygons and the beams in `team` equal shares, one per team thread
@@ -603,6 +604,8 @@ class Engine:
         if count <= 0:
             return
         if self.serial:
+            if self.wave:
+                self._check_ring()
             kernel = self._advance_wave if self.wave else self._advance_team
             wall, cpu = time.perf_counter(), time.process_time()
             self.team_arrived[None] = 0
@@ -619,6 +622,23 @@ class Engine:
         else:
             for n in range(n0 + 1, n0 + count + 1):
                 self.step(eps_base + n * eps_per_step, n)
+
+    def _check_ring(self) -> None:
+        """Raise unless the wavefront kernel's slot ring holds the live slots of this
+        layer at the lag in wave_lag (:func:`ring_width`): an engine planned for the team
+        kernel has a ring of one slot, and a wavefront kernel switched on by hand
+        (``Engine.wave``, as benchmarks do) or given a longer lag would mix the slots of
+        different polygons."""
+        lag = int(self.wave_lag[None])
+        if lag not in self._ring_fits:
+            self._ring_fits[lag] = (self.slot_ring.shape[0] >= self.wave_depth
+                                    and ring_width(self._store, lag) <= self.slot_ring.shape[1])
+        if not self._ring_fits[lag]:
+            raise RuntimeError(
+                f"the wavefront kernel is switched on for a layer whose slots at a lag of {lag} blocks "
+                f"({ring_width(self._store, lag)} per row, {self.wave_depth} rows) do not fit this engine's "
+                f"slot ring {tuple(self.slot_ring.shape)}; build the engine where Engine.wave_plan says the "
+                f"wavefront kernel runs (it then sizes the ring), or step on the team kernel")
 
     def _watch_team(self, wall: float, cpu: float) -> None:
         """Add a launch's wall and process CPU time [s] to the current window (launches of
