@@ -304,12 +304,12 @@ class Engine:
         #: slot_force, which streams through memory with the layer. Allocated last, for
         #: the wavefront kernel where it runs for ``model`` (else one slot).
         self._plan_bytes = self.field_bytes()
-        self._plan_of = (model, self._plan(model))
-        store, lag, _, _, wave = self._plan_of[1]
+        plan = self._plan(model)
+        store, lag, _, _, wave = plan
         self.slot_ring = field(vec3, (self.wave_depth, ring_width(store, lag)) if wave and self.serial
                                else (1, 1))
         self._launched = set()                # the one-launch kernels run (compiled) so far
-        self.load(model)
+        self.load(model, plan)
 
     def field_bytes(self) -> int:
         """Bytes of this engine's fields, the gaps of their layout included."""
@@ -358,12 +358,13 @@ class Engine:
         N, B, V, S = counts
         return N, capacity(B), capacity(V), S
 
-    def load(self, model: Model) -> None:
+    def load(self, model: Model, plan: tuple | None = None) -> None:
         """Put ``model`` into this engine's fields, at rest with every beam intact: a layer
         of another seed, of the same shapes (:meth:`fits`), runs on the kernels already
         compiled for this engine, which saves building and compiling a new one (what a
         sweep worker does between runs). The result is the same, bit for bit, as on a new
-        engine."""
+        engine. ``plan``: :meth:`_plan` of ``model``, where it was made already (by the
+        constructor, which sizes the slot ring from it)."""
         N, B, V, S = self.counts(model)
         if self._shape_of((N, B, V, S)) != self._shape:
             raise ValueError(f"a model of {N} polygons, {B} beams, {V} vertices and {S} samples does not "
@@ -374,11 +375,8 @@ class Engine:
         self.turn_arm = float(np.mean(model.beam_l0)) if B else 1.0
         self.n_beams = B
         self.n_polygons = N
-        cached, plan = self._plan_of
-        self._plan_of = (None, None)
-        store, lag, order, beams, wave = plan if cached is model else self._plan(model)
-        if wave and self.serial and (self.slot_ring.shape[0] < self.wave_depth
-                                     or ring_width(store, lag) > self.slot_ring.shape[1]):
+        store, lag, order, beams, wave = plan or self._plan(model)
+        if wave and self.serial and not self._ring_holds(store, lag):
             log.debug("the wavefront kernel's slot ring (%s) is too small for this layer: the team "
                       "kernel runs it", self.slot_ring.shape)
             store, lag, order, beams, wave = model, self.wave_plan(model, self.wave_depth, self.team,
@@ -493,7 +491,7 @@ class Engine:
         kick[free, 1] = self.half_dt2 / np.asarray(m.polygon_inertia)[free]
         gamma = np.asarray(m.polygon_gamma, np.float64)
         drag = np.stack([gamma * np.asarray(m.polygon_mass), gamma * np.asarray(m.polygon_inertia)],
-                        axis=1) * self.inv_dt if m.n_polygons else np.zeros((0, 2))
+                        axis=1) * self.inv_dt
         derived = {"polygon_first_beam": first, "polygon_kick": kick, "polygon_drag": drag}
         arrays, spec = [], []
         for _, reals, ints in self.UPLOAD:
@@ -623,6 +621,13 @@ class Engine:
             for n in range(n0 + 1, n0 + count + 1):
                 self.step(eps_base + n * eps_per_step, n)
 
+    def _ring_holds(self, store: Model, lag: int) -> bool:
+        """Whether the slot ring holds the live slots of the layer stored as ``store`` at
+        a lag of ``lag`` blocks: a row per step swept together, :func:`ring_width` slots
+        per row."""
+        rows, width = self.slot_ring.shape
+        return rows >= self.wave_depth and ring_width(store, lag) <= width
+
     def _check_ring(self) -> None:
         """Raise unless the wavefront kernel's slot ring holds the live slots of this
         layer at the lag in wave_lag (:func:`ring_width`): an engine planned for the team
@@ -631,8 +636,7 @@ class Engine:
         different polygons."""
         lag = int(self.wave_lag[None])
         if lag not in self._ring_fits:
-            self._ring_fits[lag] = (self.slot_ring.shape[0] >= self.wave_depth
-                                    and ring_width(self._store, lag) <= self.slot_ring.shape[1])
+            self._ring_fits[lag] = self._ring_holds(self._store, lag)
         if not self._ring_fits[lag]:
             raise RuntimeError(
                 f"the wavefront kernel is switched on for a layer whose slots at a lag of {lag} blocks "
@@ -774,12 +778,13 @@ class Engine:
         eps_prev = eps_base + ti.f64(n - 1) * eps_per_step
         lo = c * ti.static(WAVE_BLOCK)
         hi = ti.min(lo + ti.static(WAVE_BLOCK), self.size[0])
+        r = m % ti.static(self.wave_depth)        # the step's row of the slot ring
         crit = ti.cast(0.0, self.max_criterion.dtype)
         for b in range(self.polygon_first_beam[lo], self.polygon_first_beam[hi]):
             crit = ti.max(crit, self.beam_step(b, m > 0, exact or m == 1, n, eps, eps_prev, arm, below,
-                                               P, Q, buf, lab, m % ti.static(self.wave_depth), True))
+                                               P, Q, buf, lab, r, True))
         for p in range(lo, hi):
-            self.advance_polygon(p, m + 1 < count, arm, m % ti.static(self.wave_depth), True)
+            self.advance_polygon(p, m + 1 < count, arm, r, True)
         return crit
 
     @ti.func
