@@ -4,6 +4,7 @@ the blocks with frames is compared with the blocks around them without.
 
     python benchmarks/bench_movie_blocks.py [--L 80] [--until 0.05] [--block 10]
                                             [--rounds 2] [--threads 2] [--parts]
+                                            [--width PIXELS]
 
 Why: this host's speed drifts by tens of per cent within minutes (and by up to 2x
 between two processes started one after the other), more than a movie costs, so runs
@@ -127,7 +128,8 @@ class Blocks:
         return self.live.n_frames
 
 
-live = LiveOutput(sim.lattices[0], sim.specs[0].eps_th, movie=args["movie"], until=args["until"])
+live = LiveOutput(sim.lattices[0], sim.specs[0].eps_th, movie=args["movie"], until=args["until"],
+                  width=args["width"])
 live.prepare()
 obs = Blocks(live)
 if VARIANTS[0] == "none":                        # the first frame, before the run: starts ffmpeg
@@ -180,6 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--block", type=int, default=10, help="frames per block")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--width", type=int, default=None,
+                    help="frame width [pixels] (default: the run's, ~10 px per lattice unit: 1024 at L = 80)")
     ap.add_argument("--parts", action="store_true",
                     help="also blocks of frames drawn only and of a fixed frame encoded only")
     args = ap.parse_args(argv)
@@ -190,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
             job = {"L": args.L, "until": args.until, "threads": args.threads, "block": args.block,
-                   "movie": str(Path(tmp) / "m.mp4"), "variants": list(variants)}
+                   "movie": str(Path(tmp) / "m.mp4"), "variants": list(variants), "width": args.width}
             res = _child(job)
             ovs = overheads([tuple(b) for b in res["blocks"]], variants)
             parts = []
@@ -202,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
                   + "; ".join(parts) + f"; ffmpeg CPU {1e3 * res['ffmpeg_cpu'] / max(res['frames'], 1):.1f} ms "
                   f"per frame encoded", flush=True)
     head = (f"L = {args.L}, until = {args.until:g}, {args.threads} threads, blocks of {args.block} frames, "
-            f"{args.rounds} rounds")
+            f"{args.rounds} rounds" + (f", frames {args.width} pixels wide" if args.width else ""))
     if args.parts:
         print(head + ": per frame at the default interval, " + ", ".join(
             f"{v} {100 * statistics.median(ov):+.1f} %" for v, ov in every.items())

@@ -5,6 +5,7 @@ medians.
 
     python benchmarks/bench_scaling.py [--sizes 20,40,80,160,320] [--rounds 3] [--threads 2]
     python benchmarks/bench_scaling.py --in-process [--rounds 12] [--precision f64|f32]
+                                       [--strain-ratio 0.8] [--no-contacts]
 
 ``--in-process``: all the sizes in one process instead, each layer loaded as ``bench``
 loads it (a sudden strain of 0.8 eps_th and 500 steps), and their launches alternated
@@ -16,7 +17,10 @@ quartiles of its per-round ratio to the fastest size's, and on two threads or mo
 round trip between two threads (:func:`taichi_shrink.engine.latency.round_trip_ns`)
 before the rounds and after each, with every round's rates: a small layer's rate on two
 threads moves with the round trip, which the host of a virtual machine changes when it
-moves its CPUs.
+moves its CPUs. ``--strain-ratio`` sets the sudden strain in units of eps_th (0.3: the
+layer stays elastic, no beam breaks, so no contact is ever tested), ``--no-contacts``
+builds the layers without contacts (MODEL §3): what a size's rate owes to the broken
+beams' contacts, and to the breaking.
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ def bench(L: int, threads: int) -> float:
 
 
 def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
-               precision: str = "f64") -> None:
+               precision: str = "f64", strain_ratio: float = 0.8, contacts: bool = True) -> None:
     import numpy as np
     import taichi as ti
 
@@ -51,9 +55,9 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
     taichi_shrink.init(threads=threads, precision=precision)
     sims = {}
     for L in sizes:
-        p = Params(L=L, seed=0, precision=precision)
+        p = Params(L=L, seed=0, precision=precision, contacts=contacts)
         sim = Simulation([p], serial=True, team=threads)
-        eps = 0.8 * p.eps_th
+        eps = strain_ratio * p.eps_th
         sim.engine.advance(0, 500, 0.0, eps)
         # whole sweeps of the wavefront kernel's depth: in a partial last sweep the threads
         # of its missing steps wait (a run's chunks are check_every = 200 steps, 25 sweeps)
@@ -72,6 +76,9 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
             rates[L].append(sim.model.n_beams * steps / (time.perf_counter() - t0))
             sims[L][1] = n + steps
         trips.append(round_trip_ns())
+    broken = {L: int(sims[L][0].engine.total_broken()) for L in sizes}
+    print(f"sudden strain {strain_ratio:g} eps_th, contacts {'on' if contacts else 'off'}; broken beams at the "
+          "end: " + ", ".join(f"L = {L}: {100 * broken[L] / sims[L][0].model.n_beams:.1f} %" for L in sizes))
     med = {L: float(np.median(v)) for L, v in rates.items()}
     top = max(med, key=med.get)
     print(f"| L | kernel | median (M beam-steps/s) | per-round ratio to L = {top}: median (quartiles) |")
@@ -97,11 +104,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--in-process", action="store_true", help="all sizes in one process, launches alternated")
     ap.add_argument("--beam-steps", type=float, default=4e6, help="--in-process: beam-steps per launch")
     ap.add_argument("--precision", choices=("f64", "f32"), default="f64", help="--in-process: precision")
+    ap.add_argument("--strain-ratio", type=float, default=0.8,
+                    help="--in-process: the sudden strain [eps_th] (0.3: elastic, no breaks)")
+    ap.add_argument("--no-contacts", action="store_true", help="--in-process: layers without contacts")
     args = ap.parse_args(argv)
     sizes = [int(x) for x in args.sizes.split(",")]
     from taichi_shrink.bench import describe_machine, machine_info
     if args.in_process:
-        in_process(sizes, args.threads, args.rounds, args.beam_steps, args.precision)
+        in_process(sizes, args.threads, args.rounds, args.beam_steps, args.precision, args.strain_ratio,
+                   not args.no_contacts)
         print(f"on {describe_machine(machine_info())}")
         return 0
     runs: dict[int, list[float]] = {L: [] for L in sizes}
