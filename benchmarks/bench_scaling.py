@@ -5,7 +5,7 @@ medians.
 
     python benchmarks/bench_scaling.py [--sizes 20,40,80,160,320] [--rounds 3] [--threads 2]
     python benchmarks/bench_scaling.py --in-process [--rounds 12] [--precision f64|f32]
-                                       [--strain-ratio 0.8] [--no-contacts]
+                                       [--strain-ratio 0.8] [--no-contacts] [--exact-criterion]
 
 ``--in-process``: all the sizes in one process instead, each layer loaded as ``bench``
 loads it (a sudden strain of 0.8 eps_th and 500 steps), and their launches alternated
@@ -20,7 +20,9 @@ threads moves with the round trip, which the host of a virtual machine changes w
 moves its CPUs. ``--strain-ratio`` sets the sudden strain in units of eps_th (0.3: the
 layer stays elastic, no beam breaks, so no contact is ever tested), ``--no-contacts``
 builds the layers without contacts (MODEL §3): what a size's rate owes to the broken
-beams' contacts, and to the breaking.
+beams' contacts, and to the breaking; ``--exact-criterion`` judges every intact beam at
+every step instead of skipping those that surely hold (``Engine.exact_criterion``: the
+same breaks, more work).
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ def bench(L: int, threads: int) -> float:
 
 
 def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
-               precision: str = "f64", strain_ratio: float = 0.8, contacts: bool = True) -> None:
+               precision: str = "f64", strain_ratio: float = 0.8, contacts: bool = True,
+               exact: bool = False) -> None:
     import numpy as np
     import taichi as ti
 
@@ -59,6 +62,7 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
         sim = Simulation([p], serial=True, team=threads)
         eps = strain_ratio * p.eps_th
         sim.engine.advance(0, 500, 0.0, eps)
+        sim.engine.exact_criterion = exact
         # whole sweeps of the wavefront kernel's depth: in a partial last sweep the threads
         # of its missing steps wait (a run's chunks are check_every = 200 steps, 25 sweeps)
         depth = sim.engine.wave_depth
@@ -77,7 +81,8 @@ def in_process(sizes: list[int], threads: int, rounds: int, beam_steps: float,
             sims[L][1] = n + steps
         trips.append(round_trip_ns())
     broken = {L: int(sims[L][0].engine.total_broken()) for L in sizes}
-    print(f"sudden strain {strain_ratio:g} eps_th, contacts {'on' if contacts else 'off'}; broken beams at the "
+    print(f"sudden strain {strain_ratio:g} eps_th, contacts {'on' if contacts else 'off'}"
+          + (", every intact beam judged at every step" if exact else "") + "; broken beams at the "
           "end: " + ", ".join(f"L = {L}: {100 * broken[L] / sims[L][0].model.n_beams:.1f} %" for L in sizes))
     med = {L: float(np.median(v)) for L, v in rates.items()}
     top = max(med, key=med.get)
@@ -107,12 +112,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--strain-ratio", type=float, default=0.8,
                     help="--in-process: the sudden strain [eps_th] (0.3: elastic, no breaks)")
     ap.add_argument("--no-contacts", action="store_true", help="--in-process: layers without contacts")
+    ap.add_argument("--exact-criterion", action="store_true",
+                    help="--in-process: judge every intact beam at every step (no skipped checks)")
     args = ap.parse_args(argv)
     sizes = [int(x) for x in args.sizes.split(",")]
     from taichi_shrink.bench import describe_machine, machine_info
     if args.in_process:
         in_process(sizes, args.threads, args.rounds, args.beam_steps, args.precision, args.strain_ratio,
-                   not args.no_contacts)
+                   not args.no_contacts, args.exact_criterion)
         print(f"on {describe_machine(machine_info())}")
         return 0
     runs: dict[int, list[float]] = {L: [] for L in sizes}
