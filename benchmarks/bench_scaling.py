@@ -115,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--exact-criterion", action="store_true",
                     help="--in-process: judge every intact beam at every step (no skipped checks)")
     args = ap.parse_args(argv)
+    if not args.in_process and (args.strain_ratio != 0.8 or args.no_contacts or args.exact_criterion):
+        ap.error("--strain-ratio, --no-contacts and --exact-criterion go with --in-process")
     sizes = [int(x) for x in args.sizes.split(",")]
     from taichi_shrink.bench import describe_machine, machine_info
     if args.in_process:
