@@ -270,9 +270,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"taichi-shrink: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("taichi-shrink: interrupted; no run file was written for the unfinished run (a movie keeps "
-              "the frames drawn so far)", file=sys.stderr)
+        print(f"taichi-shrink: interrupted; {_INTERRUPTED.get(args.command, 'nothing was written')}",
+              file=sys.stderr)
         return 130
+
+
+#: what an interrupted command leaves behind (Ctrl-C: exit status 130)
+_INTERRUPTED = {
+    "run": "no run file was written for the unfinished run (a movie keeps the frames drawn so far)",
+    "demo": "no run file was written for the unfinished run (a movie keeps the frames drawn so far)",
+    "sweep": "the finished runs are kept; repeat the command to resume (runs in flight are lost)",
+    "bench": "nothing was written",
+    "analyze": "no table was written",
+    "render": "no picture was written",
+    "report": "the figures written so far are kept",
+}
 
 
 if __name__ == "__main__":

@@ -261,3 +261,32 @@ def test_machine_line_names_the_cpu_and_its_caches():
         {"level": 3, "type": "Unified", "size_kib": 1536, "ways": 12, "shared_cpus": "0-1"}]}
     assert describe_machine(info) == "AMD EPYC, 2 cores; L1d 32 KiB, L2 2 MiB, L3 1536 KiB"
     assert describe_machine({"cpu": "x86_64", "cores": 1, "caches": []}) == "x86_64, 1 core"
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["sweep", "--out", "{tmp}/s"], "the finished runs are kept; repeat the command to resume"),
+    (["run", "--out", "{tmp}/a.h5"], "no run file was written for the unfinished run"),
+    (["render", "{tmp}/a.h5", "--at", "0.01", "--out", "{tmp}/a.png"], "no picture was written"),
+])
+def test_an_interrupted_command_says_what_it_leaves(monkeypatch, tmp_path, capsys, argv, says):
+    """Ctrl-C in a command: exit status 130 and one line on stderr that says what the
+    command leaves behind (a sweep: its finished runs, and how to resume), no traceback."""
+    import taichi_shrink.cli as cli
+
+    real = cli.build_parser
+
+    def parser():
+        p = real()
+
+        def interrupted(args):
+            raise KeyboardInterrupt
+
+        for action in p._subparsers._group_actions:
+            action.choices[argv[0]].set_defaults(func=interrupted)
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", parser)
+    assert cli.main([a.format(tmp=tmp_path) for a in argv]) == 130
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1] == f"taichi-shrink: interrupted; {cli._INTERRUPTED[argv[0]]}"
+    assert says in err and "Traceback" not in err
