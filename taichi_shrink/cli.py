@@ -131,11 +131,35 @@ def _live_output_class(args):
     return LiveOutput
 
 
+#: the picture options, each with what it needs to change anything
+_PICTURE_OPTIONS = (("fps", "--movie"), ("frame_every", "--movie"), ("mode", "--movie or --snapshot-at"),
+                    ("snapshot_dir", "--snapshot-at"), ("width", "--movie or --snapshot-at"))
+
+
+def _check_picture_options(args, params: Params) -> None:
+    """The picture options checked whether pictures are asked for or not, so that a bad
+    value stops the command instead of going unused; one left without what it needs to
+    change anything (``--fps`` without ``--movie``) is warned about."""
+    from .viz.frames import check_mode, check_width
+    from .viz.movie import check_fps, check_frame_every
+    check_mode(args.mode)
+    check_width(args.width, params.L)
+    check_fps(args.fps)
+    if args.frame_every is not None:
+        check_frame_every(args.frame_every)
+    asked = {"--movie": bool(args.movie), "--snapshot-at": bool(args.snapshot_at)}
+    for key, needs in _PICTURE_OPTIONS:
+        if getattr(args, key) != OUTPUT_DEFAULTS[key] and not any(asked[n] for n in needs.split(" or ")):
+            log.warning("option '--%s' = %s changes nothing without %s", key.replace("_", "-"),
+                        getattr(args, key), needs)
+
+
 def _run_one(params: Params, out: Path, args, *, progress: bool = True):
     from .runfile import check_run_path
     from .runtime import init
     from .simulation import Simulation
     check_run_path(out)
+    _check_picture_options(args, params)
     snaps = sorted(args.snapshot_at)
     for x in snaps:
         if not (0 <= x <= params.until):

@@ -37,6 +37,11 @@ def test_run_end_to_end_with_config_and_override(ti_f64, tmp_path, capsys):
     (["--dt", "0"], ["'dt'"]),
     (["--seeds", "/no/such/seeds.npy"], ["seeds file", "/no/such/seeds.npy"]),
     (["--snapshot-at", "0.2", "--until", "0.05"], ["--snapshot-at", "0.2", "until"]),
+    # picture options are checked also where no picture is asked for
+    (["--mode", "foo"], ["'mode'", "foo", "strain, cracks, fragments, lattice"]),
+    (["--fps", "0"], ["'fps'", "0 < fps"]),
+    (["--width", "333"], ["'width'", "333", "even"]),
+    (["--frame-every", "-1"], ["'frame_every'", "0 < frame_every"]),
 ])
 def test_bad_input_one_line_exit_2(ti_f64, tmp_path, capsys, argv, words):
     argv = [str(tmp_path / a) if a == "RUN.csv" else a for a in argv]
@@ -290,3 +295,25 @@ def test_an_interrupted_command_says_what_it_leaves(monkeypatch, tmp_path, capsy
     err = capsys.readouterr().err
     assert err.strip().splitlines()[-1] == f"taichi-shrink: interrupted; {cli._INTERRUPTED[argv[0]]}"
     assert says in err and "Traceback" not in err
+
+
+def test_picture_options_without_pictures_are_warned_about(ti_f64, tmp_path, caplog):
+    """A picture option given without what it needs to change anything (--fps without
+    --movie, --mode without --movie or --snapshot-at) runs, with a warning naming the
+    option, its value and what it needs; with --snapshot-at, --mode draws the stills and
+    only --fps is warned about."""
+    out = str(tmp_path / "r.h5")
+    with caplog.at_level("WARNING", logger="taichi_shrink"):
+        assert main(["run", "--L", "6", "--until", "0.002", "--fps", "10", "--mode", "cracks", "--out", out,
+                     "-q"]) == 0
+    said = [r.getMessage() for r in caplog.records]
+    assert "option '--fps' = 10.0 changes nothing without --movie" in said, said
+    assert "option '--mode' = cracks changes nothing without --movie or --snapshot-at" in said, said
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="taichi_shrink"):
+        assert main(["run", "--L", "6", "--until", "0.002", "--fps", "10", "--mode", "cracks", "--snapshot-at",
+                     "0.001", "--snapshot-dir", str(tmp_path), "--out", out, "-q"]) == 0
+    said = [r.getMessage() for r in caplog.records]
+    assert "option '--fps' = 10.0 changes nothing without --movie" in said, said
+    assert not any("'--mode'" in m for m in said), said
+    assert (tmp_path / "cracks_eps0.001000.png").exists()

@@ -33,7 +33,7 @@ from ..lattice import Lattice
 from ..runfile import check_writable
 from .yuv import check_planes, rgb_to_yuv420p, yuv420p_size
 
-__all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUFFIXES"]
+__all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUFFIXES", "check_fps", "check_frame_every"]
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +74,24 @@ def _check_frame(frame: np.ndarray, size: tuple[int, int] | None = None) -> np.n
     return np.ascontiguousarray(f)
 
 
+def check_fps(fps) -> float:
+    """``fps`` [frames/s] if it is a frame rate a movie may have (0 < fps <= MAX_FPS), else
+    a ParameterError naming it."""
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) \
+            or not 0 < fps <= MAX_FPS:
+        raise ParameterError(f"parameter 'fps' = {fps!r} is out of range; allowed: 0 < fps <= {MAX_FPS}")
+    return float(fps)
+
+
+def check_frame_every(frame_every) -> float:
+    """``frame_every`` (the imposed-strain interval between movie frames) if it is
+    positive and finite, else a ParameterError naming it."""
+    fe = frame_every
+    if isinstance(fe, bool) or not isinstance(fe, (int, float)) or not math.isfinite(fe) or fe <= 0:
+        raise ParameterError(f"parameter 'frame_every' = {fe!r} is out of range; allowed: 0 < frame_every")
+    return float(fe)
+
+
 class MovieWriter:
     """Streams RGB frames into an H.264 MP4 (BT.601 limited range, tagged as such).
 
@@ -103,9 +121,7 @@ class MovieWriter:
 
     def __init__(self, path: str | Path, fps: float = 30, *, crf: int = 20, preset: str = "ultrafast",
                  nice: int = 10, queue_frames: int = 2) -> None:
-        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) \
-                or not 0 < fps <= MAX_FPS:
-            raise ParameterError(f"parameter 'fps' = {fps!r} is out of range; allowed: 0 < fps <= {MAX_FPS}")
+        check_fps(fps)
         if isinstance(queue_frames, bool) or not isinstance(queue_frames, int) or queue_frames < 1:
             raise ParameterError(f"parameter 'queue_frames' = {queue_frames!r} is out of range; "
                                  f"allowed: an integer >= 1")
@@ -370,9 +386,7 @@ class LiveOutput:
                 if until is None:
                     raise ParameterError("parameter 'frame_every' must be given when 'until' is not")
                 fe = until / 200.0
-            if isinstance(fe, bool) or not isinstance(fe, (int, float)) or not math.isfinite(fe) or fe <= 0:
-                raise ParameterError(f"parameter 'frame_every' = {fe!r} is out of range; allowed: 0 < frame_every")
-            self.frame_every = float(fe)
+            self.frame_every = check_frame_every(fe)
             if until is not None and until / self.frame_every > MANY_FRAMES:
                 n = math.floor(until / self.frame_every) + 1
                 log.warning("parameter 'frame_every' = %g gives a movie of up to %d frames to strain %g (at "
