@@ -284,6 +284,17 @@ def configure_logging(verbose: int) -> None:
         logging.basicConfig(level=level)
 
 
+#: what an interrupted command leaves behind (Ctrl-C: exit status 130)
+_INTERRUPTED = {
+    "run": "no run file was written for the unfinished run (a movie keeps the frames drawn so far)",
+    "demo": "no run file was written for the unfinished run (a movie keeps the frames drawn so far)",
+    "sweep": "the finished runs are kept; repeat the command to resume (runs in flight are lost)",
+    "analyze": "no table was written",
+    "render": "no picture was written",
+    "report": "the figures written so far are kept",
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -297,18 +308,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"taichi-shrink: interrupted; {_INTERRUPTED.get(args.command, 'nothing was written')}",
               file=sys.stderr)
         return 130
-
-
-#: what an interrupted command leaves behind (Ctrl-C: exit status 130)
-_INTERRUPTED = {
-    "run": "no run file was written for the unfinished run (a movie keeps the frames drawn so far)",
-    "demo": "no run file was written for the unfinished run (a movie keeps the frames drawn so far)",
-    "sweep": "the finished runs are kept; repeat the command to resume (runs in flight are lost)",
-    "bench": "nothing was written",
-    "analyze": "no table was written",
-    "render": "no picture was written",
-    "report": "the figures written so far are kept",
-}
 
 
 if __name__ == "__main__":

@@ -33,7 +33,8 @@ from ..lattice import Lattice
 from ..runfile import check_writable
 from .yuv import check_planes, rgb_to_yuv420p, yuv420p_size
 
-__all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUFFIXES", "check_fps", "check_frame_every"]
+__all__ = ["MovieWriter", "write_png", "LiveOutput", "snapshot_name", "MOVIE_SUFFIXES", "check_fps",
+           "check_frame_every"]
 
 log = logging.getLogger(__name__)
 
