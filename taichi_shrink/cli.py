@@ -131,9 +131,9 @@ def _live_output_class(args):
     return LiveOutput
 
 
-#: the picture options, each with what it needs to change anything
-_PICTURE_OPTIONS = (("fps", "--movie"), ("frame_every", "--movie"), ("mode", "--movie or --snapshot-at"),
-                    ("snapshot_dir", "--snapshot-at"), ("width", "--movie or --snapshot-at"))
+#: the picture options, each with the options of which it needs one to change anything
+_PICTURE_OPTIONS = (("fps", ("movie",)), ("frame_every", ("movie",)), ("mode", ("movie", "snapshot_at")),
+                    ("snapshot_dir", ("snapshot_at",)), ("width", ("movie", "snapshot_at")))
 
 
 def _check_picture_options(args, params: Params) -> None:
@@ -147,11 +147,14 @@ def _check_picture_options(args, params: Params) -> None:
     check_fps(args.fps)
     if args.frame_every is not None:
         check_frame_every(args.frame_every)
-    asked = {"--movie": bool(args.movie), "--snapshot-at": bool(args.snapshot_at)}
+
+    def option(key: str) -> str:
+        return "--" + key.replace("_", "-")
+
     for key, needs in _PICTURE_OPTIONS:
-        if getattr(args, key) != OUTPUT_DEFAULTS[key] and not any(asked[n] for n in needs.split(" or ")):
-            log.warning("option '--%s' = %s changes nothing without %s", key.replace("_", "-"),
-                        getattr(args, key), needs)
+        if getattr(args, key) != OUTPUT_DEFAULTS[key] and not any(getattr(args, n) for n in needs):
+            log.warning("option '%s' = %s changes nothing without %s", option(key), getattr(args, key),
+                        " or ".join(option(n) for n in needs))
 
 
 def _run_one(params: Params, out: Path, args, *, progress: bool = True):
@@ -284,10 +287,11 @@ def configure_logging(verbose: int) -> None:
         logging.basicConfig(level=level)
 
 
+_RUN_INTERRUPTED = "no run file was written for the unfinished run (a movie keeps the frames drawn so far)"
 #: what an interrupted command leaves behind (Ctrl-C: exit status 130)
 _INTERRUPTED = {
-    "run": "no run file was written for the unfinished run (a movie keeps the frames drawn so far)",
-    "demo": "no run file was written for the unfinished run (a movie keeps the frames drawn so far)",
+    "run": _RUN_INTERRUPTED,
+    "demo": _RUN_INTERRUPTED,
     "sweep": "the finished runs are kept; repeat the command to resume (runs in flight are lost)",
     "analyze": "no table was written",
     "render": "no picture was written",

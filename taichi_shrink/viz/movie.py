@@ -87,10 +87,11 @@ def check_fps(fps) -> float:
 def check_frame_every(frame_every) -> float:
     """``frame_every`` (the imposed-strain interval between movie frames) if it is
     positive and finite, else a ParameterError naming it."""
-    fe = frame_every
-    if isinstance(fe, bool) or not isinstance(fe, (int, float)) or not math.isfinite(fe) or fe <= 0:
-        raise ParameterError(f"parameter 'frame_every' = {fe!r} is out of range; allowed: 0 < frame_every")
-    return float(fe)
+    if isinstance(frame_every, bool) or not isinstance(frame_every, (int, float)) \
+            or not math.isfinite(frame_every) or frame_every <= 0:
+        raise ParameterError(f"parameter 'frame_every' = {frame_every!r} is out of range; "
+                             f"allowed: 0 < frame_every")
+    return float(frame_every)
 
 
 class MovieWriter:
