@@ -2,7 +2,7 @@
 
 Every model parameter is an option of the same name as its key in a TOML config file
 (``--strain-rate`` on the command line, ``strain_rate`` or ``strain-rate`` in the file), and
-so are the output options of ``run`` and ``demo`` (:data:`OUTPUT_DEFAULTS`, ``out``,
+so are the other options of ``run`` and ``demo`` (:data:`OUTPUT_DEFAULTS`, :data:`RUN_OPTIONS`,
 ``out_dir``); options given on the command line override the file. Errors a user can fix print one
 line naming the parameter or file and exit with status 2.
 """
@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import importlib
 import logging
+import math
 import sys
 import time
 from pathlib import Path
@@ -58,7 +59,9 @@ OUTPUT_DEFAULTS = {"movie": None, "fps": 30.0, "frame_every": None, "mode": "str
                    "snapshot_dir": None, "width": None}
 #: the type each output option's value must have in a config file
 _OUTPUT_TYPES = {"movie": str, "fps": float, "frame_every": float, "mode": str, "snapshot_at": list,
-                 "snapshot_dir": str, "width": int, "out": str, "out_dir": str}
+                 "snapshot_dir": str, "width": int, "out": str, "out_dir": str, "checkpoint_every": float}
+#: the options of ``run`` alone besides the model parameters (also config-file keys)
+RUN_OPTIONS = ("out", "checkpoint_every")
 
 
 def _config_output(config: str, key: str, value):
@@ -157,12 +160,45 @@ def _check_picture_options(args, params: Params) -> None:
                         " or ".join(option(n) for n in needs))
 
 
+def checkpoint_path(out: Path) -> Path:
+    """Where ``run --checkpoint-every`` keeps the state of the run that writes ``out``."""
+    return out.with_name(out.name + ".checkpoint.npz")
+
+
+def _check_checkpoint(args, params: Params, out: Path) -> Path | None:
+    """The checkpoint file of ``run``, checked: None without ``--checkpoint-every`` (a
+    checkpoint left by an earlier run is warned about); the run resumes from it where it
+    exists, which a movie cannot."""
+    every = getattr(args, "checkpoint_every", None)
+    path = checkpoint_path(out)
+    if every is None:
+        if path.exists():
+            log.warning("a checkpoint of an earlier, interrupted run of %s is kept in %s; give "
+                        "--checkpoint-every to resume from it (this run starts afresh and leaves it)", out, path)
+        return None
+    if not (math.isfinite(every) and 0 < every < params.until):
+        raise ParameterError(f"option '--checkpoint-every' = {every!r} is out of range; allowed: a strain "
+                             f"interval, 0 < checkpoint_every < until = {params.until:g}")
+    if path.exists():
+        from .simulation import Simulation
+        strain = Simulation.checkpoint_strain(path)
+        if args.movie:
+            raise ParameterError(f"option '--movie': the run would resume from its checkpoint {str(path)!r} at "
+                                 f"strain {strain:.6g}, and a movie cannot go on from there (its earlier frames "
+                                 f"are not kept); resume without --movie, or remove the checkpoint to start afresh")
+    else:
+        from .runfile import check_writable
+        check_writable(path, "checkpoint")
+    return path
+
+
 def _run_one(params: Params, out: Path, args, *, progress: bool = True):
     from .runfile import check_run_path
     from .runtime import init
     from .simulation import Simulation
     check_run_path(out)
     _check_picture_options(args, params)
+    checkpoint = _check_checkpoint(args, params, out)
     snaps = sorted(args.snapshot_at)
     for x in snaps:
         if not (0 <= x <= params.until):
@@ -179,8 +215,12 @@ def _run_one(params: Params, out: Path, args, *, progress: bool = True):
         live.prepare()          # checks, and compiles the renderer outside the timed run
         observers.append(live)
     from .runfile import write_run
+    if checkpoint is not None:
+        args.interrupt_message = (f"no run file was written for the unfinished run; its state at the last "
+                                  f"checkpoint is kept in {checkpoint}: repeat the command to resume from it")
     t0 = time.perf_counter()
-    result = sim.run(observers=observers, snapshot_at=snaps, progress=progress)[0]
+    result = sim.run(observers=observers, snapshot_at=snaps, progress=progress, checkpoint=checkpoint,
+                     checkpoint_every=getattr(args, "checkpoint_every", None), resume=checkpoint is not None)[0]
     wall = time.perf_counter() - t0
     result.path = write_run(out, result.data)
     return result, sim, wall
@@ -189,6 +229,7 @@ def _run_one(params: Params, out: Path, args, *, progress: bool = True):
 def _summary(result, sim, wall: float) -> str:
     beams = sim.model.n_beams
     onset = result.onset_strain
+    steps = result.steps - result.first_step     # the steps of this command
     lines = [
         f"run file        {result.path}",
         f"layer           L = {sim.params[0].L}, {sim.model.n_polygons} polygons, {beams} beams, "
@@ -196,14 +237,17 @@ def _summary(result, sim, wall: float) -> str:
         f"final strain    {result.data.final_strain:.5f}",
         f"onset strain    {onset:.5f}" if onset == onset else "onset strain    none (no beam broke)",
         f"broken fraction {result.broken_fraction:.4f}",
-        f"speed           {result.steps / wall:.0f} steps/s, {result.steps * beams / wall:.3g} beam-steps/s "
-        f"({result.steps} steps in {wall:.1f} s)",
+        f"speed           {steps / wall:.0f} steps/s, {steps * beams / wall:.3g} beam-steps/s "
+        f"({steps} steps in {wall:.1f} s)",
     ]
+    if result.first_step:
+        lines.append(f"resumed         at step {result.first_step} (strain {result.data.attrs['resumed_at'][-1]:.5f}), "
+                     f"from its checkpoint")
     return "\n".join(lines)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    params = params_from_args(args, (*OUTPUT_DEFAULTS, "out"))
+    params = params_from_args(args, (*OUTPUT_DEFAULTS, *RUN_OPTIONS))
     if args.out is None:
         raise ParameterError("option '--out' is missing: give the run file to write, --out RUN.h5 "
                              "(or out = \"RUN.h5\" in the config file)")
@@ -256,6 +300,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_param_arguments(p)
     add_output_arguments(p)
     p.add_argument("--out", metavar="RUN.h5", help="run file to write (HDF5; required here or in the config file)")
+    p.add_argument("--checkpoint-every", type=float, default=None, metavar="STRAIN",
+                   help="save the run's state every STRAIN of strain in RUN.h5.checkpoint.npz; the same "
+                        "command run again after an interruption resumes from it, with the same result "
+                        "(default: no checkpoints)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
 
@@ -309,8 +357,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"taichi-shrink: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"taichi-shrink: interrupted; {_INTERRUPTED.get(args.command, 'nothing was written')}",
-              file=sys.stderr)
+        message = getattr(args, "interrupt_message", None) or _INTERRUPTED.get(args.command, "nothing was written")
+        print(f"taichi-shrink: interrupted; {message}", file=sys.stderr)
         return 130
 
 

@@ -5,7 +5,10 @@ Layout (``N`` polygons, ``B`` beams, ``H`` history rows, ``S`` snapshots)::
     /                      attrs: format = "taichi-shrink run", format_version = 1,
                                   params (JSON: every physical parameter, plus the keys
                                   taichi_shrink_version, taichi_version, numpy_version),
-                                  arch, complete = True, final_strain
+                                  arch, complete = True, final_strain, steps;
+                                  resumed_at (f64 array: the strains at which a run
+                                  interrupted before went on from its checkpoint; absent
+                                  for a run made in one go)
     lattice/seeds          (N, 2) f64   Voronoi seeds [cm]
     lattice/area           (N,)   f64   polygon area [cm^2]
     lattice/centroid       (N, 2) f64   initial centroid r_i^0 [cm]
@@ -172,7 +175,7 @@ def read_run(path: str | Path, *, snapshots: bool = True) -> RunData:
                 history={k: v[()] for k, v in f["history"].items()} if "history" in f else {},
                 snapshots=({k: v[()] for k, v in f["snapshots"].items()}
                            if snapshots and "snapshots" in f else {}),
-                attrs={k: (v.item() if hasattr(v, "item") else v) for k, v in f.attrs.items()
+                attrs={k: (v.item() if isinstance(v, np.generic) else v) for k, v in f.attrs.items()
                        if k not in ("params",)},
                 path=str(p))
         except (OSError, KeyError, ValueError) as exc:

@@ -26,6 +26,7 @@ from typing import Any, Iterable, Protocol, Sequence
 
 import numpy as np
 
+from .atomic import atomic_write
 from .engine import Engine, SampleSpec, assemble
 from .errors import NumericalInstabilityError, ParameterError
 from .lattice import Lattice, build_lattice, check_memory, draw_thresholds
@@ -39,7 +40,14 @@ log = logging.getLogger(__name__)
 
 
 class Observer(Protocol):
-    """Something that wants the state at chosen strains (a movie, PNG stills)."""
+    """Something that wants the state at chosen strains (a movie, PNG stills).
+
+    An observer of a run that resumes from a checkpoint may also have a method
+    ``resume(strain, states)``: the run goes on from ``strain``, and ``states`` maps each
+    snapshot strain the run has passed to the state stored there (what the uninterrupted
+    run gave at that strain). Without it, an observer that asks for a strain the run has
+    passed stops the resumed run with a ParameterError.
+    """
 
     def next_strain(self) -> float: ...
     def update(self, state: Any) -> None: ...
@@ -51,9 +59,11 @@ class RunResult:
     """The outcome of one sample: its run data and timing (not written to the file)."""
 
     data: RunData
-    steps: int
-    wall_time: float
+    steps: int            #: time steps of the whole run
+    wall_time: float      #: [s] of this call's stepping
     path: Path | None = None
+    #: the step this call began at: 0, or the checkpoint's step where the run resumed
+    first_step: int = 0
 
     @property
     def broken_at(self) -> np.ndarray:
@@ -211,12 +221,17 @@ class Simulation:
         self._observers = list(observers)
         self._ckpt = Path(checkpoint) if checkpoint is not None else None
         self._ckpt_every = checkpoint_every or until / 10.0
-        rs = self._rs = SimpleNamespace(hist=[], snap_rows=[], snaps=snaps, next_record=0.0, rec_k=0,
-                                        next_ckpt=self._ckpt_every, relax_k=0)
+        rs = self._rs = SimpleNamespace(hist=[], snap_rows=[], snap_targets=[], snaps=snaps, next_record=0.0,
+                                        rec_k=0, next_ckpt=self._ckpt_every, relax_k=0, resumed=[])
         # strains reached in the relax protocol are k * relax_step: compare with a tolerance
         self._tol = 1e-12 if p0.protocol == "relax" else 0.0
         if resume and self._ckpt is not None and self._ckpt.exists():
             self._load_checkpoint(self._ckpt)
+            try:
+                self._resume_observers()
+            except BaseException:
+                self._close_observers(failed=True)
+                raise
         t_start = time.perf_counter()
         steps_at_start = self.n
 
@@ -256,6 +271,8 @@ class Simulation:
         self._close_observers()
         wall = time.perf_counter() - t_start
         results = self._results(rs.hist, rs.snap_rows, wall)
+        for r in results:
+            r.first_step = steps_at_start
         if self._ckpt is not None and self._ckpt.exists():
             self._ckpt.unlink()
         return results
@@ -275,7 +292,7 @@ class Simulation:
             while obs.next_strain() <= self.strain:
                 obs.update(self.sample_state(0))
         while rs.snaps and rs.snaps[0] <= self.strain + self._tol:
-            rs.snaps.pop(0)
+            rs.snap_targets.append(rs.snaps.pop(0))
             rs.snap_rows.append((self.strain, [self.sample_state(s) for s in range(self.model.n_samples)]))
         if self._ckpt is not None and self.strain >= rs.next_ckpt - self._tol and self.strain < self._until:
             self._save_checkpoint(self._ckpt)
@@ -359,26 +376,17 @@ class Simulation:
     # ----------------------------------------------------------------- checkpoints
     def _save_checkpoint(self, path: Path) -> None:
         """Write the whole evolving state to ``path`` (npz, temporary file + rename)."""
-        import os
         import pickle
-        import tempfile
         e, rs = self.engine, self._rs
         arrays = e.state_arrays()           # in the model's order, whatever the engine stores
         meta = {"params": [p.to_json() for p in self.params], "n": self.n, "strain": self.strain,
-                "hist": rs.hist, "snap_rows": rs.snap_rows, "snaps": rs.snaps,
-                "next_record": rs.next_record, "rec_k": rs.rec_k, "seg": getattr(rs, "seg", None), "next_ckpt": rs.next_ckpt, "relax_k": rs.relax_k,
-                "until": self._until}
+                "hist": rs.hist, "snap_rows": rs.snap_rows, "snap_targets": rs.snap_targets, "snaps": rs.snaps,
+                "next_record": rs.next_record, "rec_k": rs.rec_k, "seg": getattr(rs, "seg", None),
+                "next_ckpt": rs.next_ckpt, "relax_k": rs.relax_k, "resumed": rs.resumed, "until": self._until}
         arrays["meta"] = np.frombuffer(pickle.dumps(meta), dtype=np.uint8)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_write(path, hidden=True) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
         log.debug("checkpoint at strain %.6g written to %s", self.strain, path)
 
     def _load_checkpoint(self, path: Path) -> None:
@@ -389,23 +397,51 @@ class Simulation:
                 arrays = {k: z[k] for k in z.files}
             meta = pickle.loads(arrays.pop("meta").tobytes())
         except Exception as exc:
-            raise InputFileError(f"checkpoint {str(path)!r} cannot be read: {exc}") from None
+            raise InputFileError(f"checkpoint {str(path)!r} cannot be read ({exc}); remove it to start the "
+                                 f"run afresh") from None
         if meta["params"] != [p.to_json() for p in self.params] or meta["until"] != self._until:
-            raise InputFileError(f"checkpoint {str(path)!r} belongs to other parameters; remove it or "
-                                 f"run without resume")
+            raise InputFileError(f"checkpoint {str(path)!r} belongs to other parameters; remove it to "
+                                 f"start the run afresh")
         try:
             self.engine.set_state_arrays(arrays)
         except (KeyError, ValueError, IndexError) as exc:
             raise InputFileError(f"checkpoint {str(path)!r} does not hold this run's state ({exc}); remove "
-                                 f"it or run without resume") from None
+                                 f"it to start the run afresh") from None
         self.n, self.strain = meta["n"], meta["strain"]
         rs = self._rs
         rs.hist, rs.snap_rows, rs.snaps = meta["hist"], meta["snap_rows"], meta["snaps"]
         rs.next_record, rs.next_ckpt, rs.relax_k = meta["next_record"], meta["next_ckpt"], meta["relax_k"]
         rs.rec_k = meta["rec_k"]
+        rs.snap_targets = list(meta.get("snap_targets", [r[0] for r in rs.snap_rows]))
+        rs.resumed = [*meta.get("resumed", []), self.strain]
         if meta.get("seg") is not None:
             rs.seg = meta["seg"]
         log.info("resuming from %s at strain %.6g (step %d)", path, self.strain, self.n)
+
+    def _resume_observers(self) -> None:
+        """After a checkpoint is loaded: hand each observer the states of the snapshot
+        strains passed (:class:`Observer`), or refuse one that wants a state the run has
+        passed and cannot have."""
+        rs = self._rs
+        states = {t: row[1][0] for t, row in zip(rs.snap_targets, rs.snap_rows)}
+        for obs in self._observers:
+            if hasattr(obs, "resume"):
+                obs.resume(self.strain, states)
+            elif obs.next_strain() <= self.strain + self._tol:
+                raise ParameterError(f"{type(obs).__name__} asks for the state at strain {obs.next_strain():.6g}, "
+                                     f"which the run resumed at strain {self.strain:.6g} has passed")
+
+    @staticmethod
+    def checkpoint_strain(path: str | Path) -> float:
+        """The strain a checkpoint file holds the state of (InputFileError: unreadable)."""
+        import pickle
+        from .errors import InputFileError
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return float(pickle.loads(z["meta"].tobytes())["strain"])
+        except Exception as exc:
+            raise InputFileError(f"checkpoint {str(path)!r} cannot be read ({exc}); remove it to start the "
+                                 f"run afresh") from None
 
     def _results(self, hist, snap_rows, wall) -> list[RunResult]:
         m = self.model
@@ -443,7 +479,8 @@ class Simulation:
                        "broken_at": broken_at[c:d].astype(np.float64),
                        "broken_step": broken_step[c:d].astype(np.int64)},
                 history=history, snapshots=snapshots,
-                attrs={"arch": p.arch, "final_strain": float(self.strain), "steps": int(self.n)})
+                attrs={"arch": p.arch, "final_strain": float(self.strain), "steps": int(self.n)}
+                | ({"resumed_at": np.array(self._rs.resumed, dtype=np.float64)} if self._rs.resumed else {}))
             out.append(RunResult(data=data, steps=self.n, wall_time=wall))
         return out
 

@@ -42,6 +42,9 @@ def test_run_end_to_end_with_config_and_override(ti_f64, tmp_path, capsys):
     (["--fps", "0"], ["'fps'", "0 < fps"]),
     (["--width", "333"], ["'width'", "333", "even"]),
     (["--frame-every", "-1"], ["'frame_every'", "0 < frame_every"]),
+    (["--checkpoint-every", "0"], ["'--checkpoint-every'", "= 0.0", "0 < checkpoint_every < until = 0.05"]),
+    (["--checkpoint-every", "nan"], ["'--checkpoint-every'", "nan", "0 < checkpoint_every"]),
+    (["--checkpoint-every", "0.05"], ["'--checkpoint-every'", "0.05", "< until = 0.05"]),
 ])
 def test_bad_input_one_line_exit_2(ti_f64, tmp_path, capsys, argv, words):
     argv = [str(tmp_path / a) if a == "RUN.csv" else a for a in argv]

@@ -468,6 +468,27 @@ class LiveOutput:
             self.written.append(path)
             log.info("wrote snapshot %s (strain %.6g)", path, strain)
 
+    def resume(self, strain: float, states: dict[float, Any]) -> None:
+        """Go on with a run that resumes from a checkpoint at ``strain``: the stills of the
+        snapshot strains it has passed are drawn again from the states the checkpoint kept
+        (``states``: snapshot strain -> state, see :class:`~taichi_shrink.simulation.Observer`),
+        the same pictures as the uninterrupted run's. A movie cannot go on, since its
+        frames before ``strain`` are not kept: ParameterError."""
+        if not self._validated:
+            self.validate()
+        if self._writer is not None:
+            raise ParameterError(f"movie {str(self.movie_path)!r} cannot go on in a run resumed from its "
+                                 f"checkpoint at strain {strain:.6g}, whose earlier frames are not kept; "
+                                 f"resume without the movie, or remove the checkpoint to start afresh")
+        while self._pending and self._pending[0] - self._slack(self._pending[0]) <= strain:
+            s = self._pending[0]
+            if s in states:
+                self.update(states[s])             # draws s, and any other still due there
+            if self._pending and self._pending[0] == s:
+                self._pending.pop(0)
+                log.warning("snapshot strain %g was passed before the checkpoint at strain %.6g, which "
+                            "holds no state of it: no still", s, strain)
+
     def prepare(self) -> "LiveOutput":
         """Validate, build the renderer and compile the kernels the run will draw with now,
         so that none of it falls inside the simulation's timing: throw-away frames of the

@@ -1,0 +1,146 @@
+"""``taichi-shrink run --checkpoint-every``: a run interrupted half-way and run again
+resumes from its checkpoint and writes the run file and stills of the uninterrupted run;
+what cannot go on (a movie, an observer that wants a strain already passed) stops with a
+message that says so."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import taichi_shrink as ts
+from observers import Interrupt
+from taichi_shrink.cli import checkpoint_path, main
+from taichi_shrink.runfile import read_run
+from taichi_shrink.simulation import Simulation, simulate
+
+LAYER = "L = 8\ndelta = 0.5\nseed = 11\nuntil = 0.03\nstrain-rate = 1.0\n"
+
+
+def _argv(tmp_path, name, *extra):
+    return ["run", "--config", str(tmp_path / "layer.toml"), "--snapshot-at", "0.005,0.025",
+            "--snapshot-dir", str(tmp_path / name), "--out", str(tmp_path / f"{name}.h5"), *extra, "-q"]
+
+
+def test_an_interrupted_run_resumes_from_its_checkpoint(ti_f64, tmp_path, monkeypatch, capsys, caplog):
+    (tmp_path / "layer.toml").write_text(LAYER + "checkpoint-every = 0.004\n")   # a config key too
+    assert main(_argv(tmp_path, "whole")) == 0
+    whole = read_run(tmp_path / "whole.h5")
+    assert np.isfinite(whole.broken_at).any() and "resumed_at" not in whole.attrs
+
+    # Ctrl-C right after the second checkpoint (strain 0.008)
+    real = Simulation._save_checkpoint
+    saved = []
+
+    def save_then_stop(self, path):
+        real(self, path)
+        saved.append(self.strain)
+        if len(saved) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Simulation, "_save_checkpoint", save_then_stop)
+    out = tmp_path / "part.h5"
+    ckpt = checkpoint_path(out)
+    capsys.readouterr()
+    assert main(_argv(tmp_path, "part")) == 130
+    err = capsys.readouterr().err
+    assert f"its state at the last checkpoint is kept in {ckpt}: repeat the command to resume" in err
+    assert not out.exists() and ckpt.exists() and Simulation.checkpoint_strain(ckpt) == saved[-1]
+    first_still = tmp_path / "part" / "strain_eps0.005000.png"
+    assert first_still.exists()
+    first_still.unlink()           # drawn again on resume, from the state the checkpoint kept
+    monkeypatch.setattr(Simulation, "_save_checkpoint", real)
+
+    # a movie cannot go on from a checkpoint: stopped before the run, the checkpoint kept
+    assert main(_argv(tmp_path, "part", "--movie", str(tmp_path / "m.mp4"))) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "'--movie'" in err and str(ckpt) in err, err
+    assert ckpt.exists() and not (tmp_path / "m.mp4").exists()
+
+    # the same command again: resumed, the uninterrupted run's results bit for bit
+    with caplog.at_level("INFO", logger="taichi_shrink"):
+        assert main(_argv(tmp_path, "part")) == 0
+    assert "resuming from" in caplog.text
+    text = capsys.readouterr().out
+    assert "resumed         at step" in text, text
+    assert not ckpt.exists()
+    part = read_run(out)
+    np.testing.assert_array_equal(part.attrs["resumed_at"], [saved[-1]])
+    np.testing.assert_array_equal(part.broken_at, whole.broken_at)
+    np.testing.assert_array_equal(part.beams["broken_step"], whole.beams["broken_step"])
+    for k in whole.history:
+        np.testing.assert_array_equal(part.history[k], whole.history[k], err_msg=k)
+    for k in whole.snapshots:
+        np.testing.assert_array_equal(part.snapshots[k], whole.snapshots[k], err_msg=k)
+    assert part.attrs["steps"] == whole.attrs["steps"]
+    for name in ("strain_eps0.005000.png", "strain_eps0.025000.png"):
+        assert (tmp_path / "part" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+
+
+def test_checkpoint_left_behind_unreadable_or_of_other_parameters(ti_f64, tmp_path, capsys, caplog):
+    (tmp_path / "layer.toml").write_text(LAYER.replace("until = 0.03", "until = 0.002"))
+    out = tmp_path / "r.h5"
+    ckpt = checkpoint_path(out)
+    ckpt.write_bytes(b"not a checkpoint")
+    # without --checkpoint-every the run starts afresh, warns, and leaves the file
+    with caplog.at_level("WARNING", logger="taichi_shrink"):
+        assert main(["run", "--config", str(tmp_path / "layer.toml"), "--out", str(out), "-q"]) == 0
+    assert f"is kept in {ckpt}; give --checkpoint-every to resume from it" in caplog.text
+    assert ckpt.exists()
+    out.unlink()
+    capsys.readouterr()
+    # with it, a file that is no checkpoint stops the run before it starts
+    assert main(["run", "--config", str(tmp_path / "layer.toml"), "--checkpoint-every", "0.001", "--out",
+                 str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"checkpoint {str(ckpt)!r} cannot be read" in err, err
+    assert "remove it to start the run afresh" in err and not out.exists()
+    # and so does the checkpoint of another run
+    p = ts.Params(L=8, until=0.002, seed=3, strain_rate=1.0)
+    with pytest.raises(KeyboardInterrupt):
+        simulate(p, checkpoint=ckpt, checkpoint_every=0.0005, observers=[Interrupt(0.0012)])
+    assert main(["run", "--config", str(tmp_path / "layer.toml"), "--checkpoint-every", "0.001", "--out",
+                 str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "belongs to other parameters; remove it to start the run afresh" in err, err
+    assert ckpt.exists() and not out.exists()
+
+
+class _Wants:
+    """An observer of a resumed run without a ``resume`` method."""
+
+    def __init__(self, at):
+        self.at = at
+
+    def next_strain(self):
+        return self.at
+
+    def update(self, state):
+        self.at = float("inf")
+
+    def close(self):
+        pass
+
+
+def test_what_cannot_go_on_from_a_checkpoint_says_so(ti_f64, tmp_path):
+    from taichi_shrink.viz.movie import LiveOutput
+    p = ts.Params(L=8, until=0.004, seed=3, strain_rate=1.0)
+    ckpt = tmp_path / "r.ckpt.npz"
+    with pytest.raises(KeyboardInterrupt):
+        simulate(p, checkpoint=ckpt, checkpoint_every=0.001, observers=[Interrupt(0.0025)])
+    at = Simulation.checkpoint_strain(ckpt)
+    assert 0.002 <= at < 0.0025
+    # an observer that wants a strain the run has passed
+    with pytest.raises(ts.ParameterError, match="has passed"):
+        simulate(p, checkpoint=ckpt, resume=True, observers=[_Wants(0.001)])
+    # a movie
+    sim = Simulation(p)
+    live = LiveOutput(sim.lattices[0], sim.specs[0].eps_th, movie=tmp_path / "m.mp4", until=p.until)
+    with pytest.raises(ts.ParameterError, match="cannot go on in a run resumed from its checkpoint"):
+        sim.run(checkpoint=ckpt, resume=True, observers=[live])
+    assert not (tmp_path / "m.mp4").exists()
+    # one that wants only later strains goes on, and the run ends as the uninterrupted one
+    later = _Wants(0.003)
+    res = simulate(p, checkpoint=ckpt, resume=True, observers=[later])
+    assert later.at == float("inf") and not ckpt.exists()
+    np.testing.assert_array_equal(res.broken_at, simulate(p).broken_at)
