@@ -10,17 +10,20 @@ line naming the parameter or file and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import importlib
 import logging
 import math
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 from . import __version__
-from .errors import ParameterError, TaichiShrinkError
+from .errors import ParameterError, TaichiShrinkError, Terminated
 from .params import PARAM_DOCS, Params, load_params, read_toml
 
 log = logging.getLogger("taichi_shrink")
@@ -216,8 +219,12 @@ def _run_one(params: Params, out: Path, args, *, progress: bool = True):
         observers.append(live)
     from .runfile import write_run
     if checkpoint is not None:
-        args.interrupt_message = (f"no run file was written for the unfinished run; its state at the last "
-                                  f"checkpoint is kept in {checkpoint}: repeat the command to resume from it")
+        def left_behind() -> str:
+            if checkpoint.exists():
+                return (f"no run file was written for the unfinished run; its state at the last checkpoint "
+                        f"is kept in {checkpoint}: repeat the command to resume from it")
+            return f"{_RUN_INTERRUPTED}; it had reached no checkpoint yet"
+        args.interrupt_message = left_behind
     t0 = time.perf_counter()
     result = sim.run(observers=observers, snapshot_at=snaps, progress=progress, checkpoint=checkpoint,
                      checkpoint_every=getattr(args, "checkpoint_every", None), resume=checkpoint is not None)[0]
@@ -336,7 +343,7 @@ def configure_logging(verbose: int) -> None:
 
 
 _RUN_INTERRUPTED = "no run file was written for the unfinished run (a movie keeps the frames drawn so far)"
-#: what an interrupted command leaves behind (Ctrl-C: exit status 130)
+#: what an interrupted command leaves behind (Ctrl-C: exit status 130; SIGTERM: 143)
 _INTERRUPTED = {
     "run": _RUN_INTERRUPTED,
     "demo": _RUN_INTERRUPTED,
@@ -347,19 +354,47 @@ _INTERRUPTED = {
 }
 
 
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises :class:`~taichi_shrink.errors.Terminated` (a
+    KeyboardInterrupt) where the command is, so that it ends as after Ctrl-C; the handler
+    before is put back afterwards. Outside the main thread, where Python cannot take
+    signals, the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminated(signum, frame):
+        raise Terminated()
+
+    before = signal.signal(signal.SIGTERM, terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+def stopped(exc: KeyboardInterrupt, what: str) -> int:
+    """Say on stderr that the command was interrupted (Ctrl-C: exit status 130) or
+    terminated (SIGTERM: 143), and ``what`` it leaves behind; returns the exit status."""
+    how, status = ("terminated", 143) if isinstance(exc, Terminated) else ("interrupted", 130)
+    print(f"taichi-shrink: {how}; {what}", file=sys.stderr)
+    return status
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(args.verbose)
     try:
-        return int(args.func(args) or 0)
+        with sigterm_as_interrupt():
+            return int(args.func(args) or 0)
     except TaichiShrinkError as exc:
         print(f"taichi-shrink: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        message = getattr(args, "interrupt_message", None) or _INTERRUPTED.get(args.command, "nothing was written")
-        print(f"taichi-shrink: interrupted; {message}", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        left = getattr(args, "interrupt_message", None)    # set by a command that knows better
+        return stopped(exc, left() if left else _INTERRUPTED.get(args.command, "nothing was written"))
 
 
 if __name__ == "__main__":

@@ -21,3 +21,9 @@ class OutputPathError(TaichiShrinkError):
 
 class NumericalInstabilityError(TaichiShrinkError, FloatingPointError):
     """The integration blew up (non-finite values or runaway displacements)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a batch system's time limit, ``kill``), raised by the command line where
+    the command is, so that it ends as after Ctrl-C: run files and pictures written
+    atomically or not at all, a movie closed with its frames so far, checkpoints kept."""

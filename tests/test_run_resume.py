@@ -1,15 +1,23 @@
-"""``taichi-shrink run --checkpoint-every``: a run interrupted half-way and run again
-resumes from its checkpoint and writes the run file and stills of the uninterrupted run;
-what cannot go on (a movie, an observer that wants a strain already passed) stops with a
-message that says so."""
+"""``taichi-shrink run --checkpoint-every``: a run interrupted half-way (Ctrl-C, SIGTERM)
+and run again resumes from its checkpoint and writes the run file and stills of the
+uninterrupted run; what cannot go on (a movie, an observer that wants a strain already
+passed) stops with a message that says so."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import imageio.v2 as iio2
 import numpy as np
 import pytest
 
 import taichi_shrink as ts
 from observers import Interrupt
+from workers import THREADS
 from taichi_shrink.cli import checkpoint_path, main
 from taichi_shrink.runfile import read_run
 from taichi_shrink.simulation import Simulation, simulate
@@ -144,3 +152,43 @@ def test_what_cannot_go_on_from_a_checkpoint_says_so(ti_f64, tmp_path):
     res = simulate(p, checkpoint=ckpt, resume=True, observers=[later])
     assert later.at == float("inf") and not ckpt.exists()
     np.testing.assert_array_equal(res.broken_at, simulate(p).broken_at)
+
+
+def test_sigterm_ends_a_run_as_ctrl_c_does(ti_f64, tmp_path, capsys):
+    """SIGTERM, as a batch system sends at its time limit: exit status 143 and one line that
+    says so and what is left; the movie closed with its frames so far, the checkpoint kept,
+    no temporary file; the same command without the movie then resumes."""
+    out, movie = tmp_path / "r.h5", tmp_path / "m.mp4"
+    ckpt = checkpoint_path(out)
+    argv = ["run", "--L", "20", "--delta", "0.5", "--seed", "11", "--until", "0.05",
+            "--checkpoint-every", "0.002", "--out", str(out), "-q"]
+    env = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0"}
+    proc = subprocess.Popen([sys.executable, "-m", "taichi_shrink", *argv, "--threads", "1", "--movie", str(movie)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    try:
+        while not ckpt.exists():
+            assert proc.poll() is None, f"the run ended before it was stopped: {proc.stderr.read()}"
+            assert time.monotonic() - t0 < 120, "no checkpoint in 120 s"
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, err
+    last = err.strip().splitlines()[-1]
+    assert last == (f"taichi-shrink: terminated; no run file was written for the unfinished run; its state at "
+                    f"the last checkpoint is kept in {ckpt}: repeat the command to resume from it"), err
+    assert "Traceback" not in err and not out.exists() and ckpt.exists()
+    reader = iio2.get_reader(movie, format="FFMPEG")
+    try:
+        assert sum(1 for _ in reader) >= 1
+    finally:
+        reader.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([ckpt.name, movie.name])
+    at = Simulation.checkpoint_strain(ckpt)
+    assert 0.002 <= at < 0.05
+    assert main([*argv, "--threads", str(THREADS)]) == 0      # the threads do not change the result
+    assert "resumed         at step" in capsys.readouterr().out
+    np.testing.assert_array_equal(read_run(out).attrs["resumed_at"], [at])
+    assert not ckpt.exists()

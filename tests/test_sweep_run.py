@@ -193,6 +193,40 @@ def test_sigkill_midway_then_resume_gives_every_run_once(reference, tmp_path, ca
     assert not list(d.glob("*.tmp")) and not (d / CLAIMS).exists()
 
 
+def test_sigterm_ends_a_sweep_as_ctrl_c_does_and_it_resumes(reference, tmp_path, caplog_info):
+    """SIGTERM to the sweep (a batch system's time limit): exit status 143 and one line
+    saying how to resume; its workers stopped with it, every file it leaves whole, and the
+    same command again gives every run once, the reference's."""
+    d = tmp_path / "sweep"
+    opts = ["--workers", "1", "--batch", "1"]
+    cmd = [sys.executable, "-m", "taichi_shrink", "sweep", *DEFINITION, *opts, "--out", str(d), "-q"]
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    try:
+        while len(list(d.glob("*.h5"))) < 2:
+            assert proc.poll() is None, f"the sweep ended early: {proc.stderr.read()}"
+            assert time.monotonic() - t0 < 120, "the sweep wrote no files in 120 s"
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "taichi-shrink: terminated; the finished runs are kept; repeat the " \
+                                           "command to resume (runs in flight are lost)", err
+    assert "Traceback" not in err
+    survivors = state(d)
+    assert 2 <= len(survivors) < 9, "the sweep finished before it could be stopped"
+    for name in survivors:
+        read_run(d / name, snapshots=False)
+    assert not list(d.glob("*.tmp")) and not list(d.glob(".*.tmp"))
+    assert sweep(d, *opts) == 0
+    after = state(d)
+    assert sorted(after) == NAMES and all(after[n] == survivors[n] for n in survivors)
+    for n in NAMES:
+        same_run_files(d / n, reference / n)
+
+
 def test_a_run_claimed_by_a_live_process_is_left_to_it(reference, tmp_path, caplog_info):
     d = tmp_path / "sweep"
     shutil.copytree(reference, d)

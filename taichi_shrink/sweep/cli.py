@@ -205,17 +205,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m taichi_shrink.sweep.cli``."""
-    from ..cli import configure_logging
+    from ..cli import configure_logging, sigterm_as_interrupt, stopped
     args = build_parser().parse_args(argv)
     configure_logging(args.verbose)
     try:
-        return int(args.func(args) or 0)
+        with sigterm_as_interrupt():
+            return int(args.func(args) or 0)
     except TaichiShrinkError as exc:
         print(f"taichi-shrink: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("taichi-shrink: interrupted; repeat the command to resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return stopped(exc, "repeat the command to resume")
 
 
 if __name__ == "__main__":
