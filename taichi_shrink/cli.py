@@ -284,7 +284,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 _SUBCOMMANDS = (
     (".analysis.cli", "analyze", "add_analyze_arguments", "cmd_analyze",
      "fragment statistics of run files at chosen strains"),
-    (".viz.cli", "render", "add_render_arguments", "cmd_render", "draw a picture of a run file at a strain"),
+    (".viz.cli", "render", "add_render_arguments", "cmd_render",
+     "draw a picture of a run file at a strain, or a movie of its crack evolution"),
     (".sweep.cli", "sweep", "add_sweep_arguments", "cmd_sweep",
      "run ensembles over parameter lists (resumable, local pool or Dask)"),
     (".sweep.cli", "report", "add_report_arguments", "cmd_report",
@@ -349,7 +350,7 @@ _INTERRUPTED = {
     "demo": _RUN_INTERRUPTED,
     "sweep": "the finished runs are kept; repeat the command to resume (runs in flight are lost)",
     "analyze": "no table was written",
-    "render": "no picture was written",
+    "render": "no picture or movie was written",
     "report": "the figures written so far are kept",
 }
 

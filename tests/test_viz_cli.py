@@ -142,3 +142,70 @@ def test_parse_strains():
         parse_strains("0.01,abc")
     with pytest.raises(ParameterError, match="snapshot-at"):
         parse_strains("-0.1")
+
+
+def _decode(path):
+    import imageio.v2 as iio2
+    reader = iio2.get_reader(path, format="FFMPEG")
+    try:
+        return reader.get_meta_data(), [np.asarray(f, dtype=np.float64) for f in reader]
+    finally:
+        reader.close()
+
+
+def test_render_movie_of_the_crack_evolution(ti_cpu, lattice, run_file, tmp_path):
+    """``render RUN.h5 --out M.mp4``: a frame at every multiple of --frame-every from 0 to
+    the final strain, each the still of its strain (up to the codec's loss: each frame is
+    nearer its own strain's still than any other's), at the frame rate asked for."""
+    from taichi_shrink.viz.frames import FrameRenderer
+    path, data = run_file
+    out = tmp_path / "m" / "cracks.mp4"
+    assert cmd_render(parse(path, "--mode", "cracks", "--out", out, "--width", 192, "--frame-every", 0.01,
+                            "--fps", 12, "-q")) == 0
+    meta, frames = _decode(out)
+    assert len(frames) == 6 and meta["fps"] == 12 and frames[0].shape == (192, 192, 3)
+    renderer = FrameRenderer(lattice, 0.03, width=192)
+    broken_at = np.nan_to_num(data.beams["broken_at"], nan=np.inf)
+    stills = [renderer.render("cracks", broken=broken_at <= e, strain=e).astype(np.float64)
+              for e in 0.01 * np.arange(6)]
+    renderer.close()
+    for k, f in enumerate(frames):
+        err = [np.abs(f - s).mean() for s in stills]
+        assert err[k] < 3.0, (k, err)
+        # nearer its own still than any still that differs from it by more than the loss
+        # (the frames at 0 and 0.01 differ only in their labels: no beam breaks below 0.01)
+        apart = [j for j in range(6) if np.abs(stills[j] - stills[k]).mean() > 3.0]
+        assert apart and all(err[k] < err[j] for j in apart), (k, err)
+    # by default a frame every final strain / 200, as run --movie has
+    assert cmd_render(parse(path, "--out", tmp_path / "f.mp4", "--width", 64, "-q")) == 0
+    assert len(_decode(tmp_path / "f.mp4")[1]) == 201
+
+
+def test_render_movie_bad_inputs_and_interruption(ti_cpu, run_file, tmp_path, monkeypatch):
+    path, _ = run_file
+    out = tmp_path / "m.mp4"
+    for argv, match in [(("--mode", "strain"), r"'mode' = 'strain'.*run --movie"),
+                        (("--at", 0.02), r"'--at' = 0.02 draws one picture"),
+                        (("--colorbar",), r"'--colorbar'"),
+                        (("--fps", 0), r"'fps' = 0"),
+                        (("--frame-every", -0.01), r"'frame_every' = -0.01")]:
+        with pytest.raises(ParameterError, match=match):
+            cmd_render(parse(path, "--out", out, "-q", *argv))
+    with pytest.raises(ParameterError, match=r"'--at' is missing"):
+        cmd_render(parse(path, "--out", tmp_path / "x.png"))
+    with pytest.raises(ParameterError, match=r"'--frame-every' is for a movie"):
+        cmd_render(parse(path, "--at", 0.02, "--out", tmp_path / "x.png", "--frame-every", 0.01))
+    # interrupted half-way: no movie, no temporary file
+    from taichi_shrink.viz.frames import FrameRenderer
+    real, calls = FrameRenderer.render, []
+
+    def render(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(FrameRenderer, "render", render)
+    with pytest.raises(KeyboardInterrupt):
+        cmd_render(parse(path, "--out", out, "--width", 64, "-q"))
+    assert len(calls) == 3 and list(tmp_path.iterdir()) == []

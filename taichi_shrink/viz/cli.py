@@ -1,10 +1,14 @@
-"""``taichi-shrink render``: a picture of a stored run, from the run file alone.
+"""``taichi-shrink render``: a picture or a movie of a stored run, from the run file alone.
 
     taichi-shrink render RUN.h5 --at 0.02 --mode fragments --out F.png [--width W] [--colorbar]
+    taichi-shrink render RUN.h5 --mode cracks --out M.mp4 [--frame-every S] [--fps F] [--width W]
 
 Modes ``fragments``, ``cracks`` and ``lattice`` need only the lattice and ``beams/broken_at``
-(a beam is broken at strain ``at`` when ``broken_at <= at``); mode ``strain`` needs the state
-(displacements, rotations, beam strains) stored in the run file's snapshots at that strain.
+(a beam is broken at strain ``at`` when ``broken_at <= at``), drawn on the layer at rest;
+mode ``strain`` needs the state (displacements, rotations, beam strains) stored in the run
+file's snapshots at that strain, so it makes stills only. A movie has a frame at every
+multiple of ``frame_every`` from 0 to the run's final strain, as ``run --movie`` has, and
+costs the run nothing: the crack evolution of any stored run, of every run of a sweep.
 """
 
 from __future__ import annotations
@@ -61,17 +65,22 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     """Add the arguments of ``taichi-shrink render`` to ``parser`` (a subcommand's parser)."""
     from .frames import MODES
     parser.add_argument("run", metavar="RUN.h5", help="run file written by 'taichi-shrink run'")
-    parser.add_argument("--at", type=float, required=True, metavar="STRAIN",
-                        help="imposed strain of the picture")
+    parser.add_argument("--at", type=float, default=None, metavar="STRAIN",
+                        help="imposed strain of the picture (a PNG)")
     parser.add_argument("--mode", default="fragments", metavar="MODE",
                         help=f"one of {', '.join(MODES)} (default: fragments); 'strain' needs a "
-                             f"snapshot stored at that strain (run --snapshot-at)")
-    parser.add_argument("--out", required=True, metavar="F.png", help="PNG file to write")
+                             f"snapshot stored at that strain (run --snapshot-at), so it draws no movie")
+    parser.add_argument("--out", required=True, metavar="F.png|M.mp4",
+                        help="PNG file to write (with --at), or MP4 movie of the crack evolution")
     parser.add_argument("--width", type=int, default=None, metavar="W",
                         help="image width = height in pixels, even (default: ~10 px per lattice unit, "
                              "1024 for L = 80)")
     parser.add_argument("--colorbar", action="store_true",
                         help="append the colour bar of the strain palette (mode strain)")
+    parser.add_argument("--frame-every", type=float, default=None, metavar="STRAIN",
+                        help="movie: strain interval between frames (default: the final strain / 200)")
+    parser.add_argument("--fps", type=float, default=None, help="movie: frames per second (default 30)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="movie: no progress bar")
     return parser
 
 
@@ -134,10 +143,21 @@ def cmd_render(args: argparse.Namespace) -> int:
     from .frames import FrameRenderer, check_mode, check_width
     from .movie import write_png
 
+    from .movie import MOVIE_SUFFIXES
     mode = check_mode(args.mode)
     out = Path(args.out)
+    if out.suffix.lower() in MOVIE_SUFFIXES:
+        return _render_movie(args, mode, out)
     if out.suffix.lower() != ".png":
-        raise ParameterError(f"parameter 'out' = {str(out)!r}: the name must end in .png")
+        raise ParameterError(f"parameter 'out' = {str(out)!r}: the name must end in .png (a picture, with "
+                             f"--at) or {' or '.join(MOVIE_SUFFIXES)} (a movie)")
+    for name in ("frame_every", "fps"):
+        if getattr(args, name, None) is not None:
+            raise ParameterError(f"option '--{name.replace('_', '-')}' is for a movie; give --out M.mp4, or "
+                                 f"leave it out for a picture")
+    if args.at is None:
+        raise ParameterError("option '--at' is missing: give the strain of the picture, --at STRAIN (or "
+                             "--out M.mp4 for a movie of the whole run)")
     check_writable(out, "output image")
     at = float(args.at)
     if not math.isfinite(at) or at < 0:
@@ -172,4 +192,60 @@ def cmd_render(args: argparse.Namespace) -> int:
         renderer.close()
     write_png(out, frame)
     log.info("wrote %s (%s, strain %g, %d x %d pixels)", out, mode, at, frame.shape[1], frame.shape[0])
+    return 0
+
+
+def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
+    """``render ... --out M.mp4``: frames at 0, frame_every, 2 frame_every, ... up to the
+    run's final strain, each drawn from ``broken_at`` on the layer at rest, streamed into
+    the movie. Interrupted, it leaves no movie (nor a temporary file)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from ..runfile import read_run
+    from ..runtime import current, init
+    from .frames import FrameRenderer, check_width
+    from .movie import MovieWriter, check_fps, check_frame_every
+    from .yuv import yuv420p_size
+
+    if args.at is not None:
+        raise ParameterError(f"option '--at' = {args.at:g} draws one picture: give --out F.png for it; a "
+                             f"movie (--out {str(out)!r}) has its frames every --frame-every of strain")
+    if mode == "strain":
+        raise ParameterError("parameter 'mode' = 'strain': a strain frame needs the layer's state, which a "
+                             "run file keeps only at its snapshot strains; make a strain movie while the run "
+                             "goes (taichi-shrink run --movie), or choose cracks, fragments or lattice")
+    if args.colorbar:
+        raise ParameterError("option '--colorbar' is for a still of mode 'strain'; a movie has no colour bar")
+    fps = check_fps(30.0 if args.fps is None else args.fps)
+    writer = MovieWriter(out, fps)                      # checks the path before anything is read
+    run = read_run(args.run, snapshots=False)
+    lattice = lattice_from_run(run)
+    check_width(args.width, lattice.L)
+    final = float(run.final_strain)
+    every = check_frame_every(final / 200.0 if args.frame_every is None else args.frame_every)
+    # the frames of run --movie: k * every for k = 0, 1, ... up to the final strain
+    strains = every * np.arange(math.floor(final / every * (1 + 1e-12)) + 1)
+    broken_at = np.nan_to_num(np.asarray(run.broken_at, dtype=np.float64), nan=np.inf)
+    if current() is None:
+        init(arch="cpu", threads=0)
+    renderer = FrameRenderer(lattice, run.beams.get("eps_th", run.params.get("eps_th", 1.0)), args.width)
+    planes = np.empty(yuv420p_size(renderer.height, renderer.width), dtype=np.uint8)
+    progress = Progress(TextColumn("[bold]frames[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                        disable=bool(getattr(args, "quiet", False)), console=Console(stderr=True))
+    try:
+        with progress:
+            task = progress.add_task("frames", total=len(strains))
+            for eps in strains:
+                frame = renderer.render(mode, broken=broken_at <= eps, strain=float(eps), yuv=planes)
+                writer.append(frame, planes)
+                planes = np.empty_like(planes)          # the writer keeps the planes it was given
+                progress.advance(task)
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    finally:
+        renderer.close()
+    log.debug("movie %s: mode %s, %d frames every %g of strain to %g", out, mode, len(strains), every, final)
     return 0

@@ -15,6 +15,7 @@ that the run loop drives while the simulation runs.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -255,6 +256,24 @@ class MovieWriter:
             self._errors.close()
         log.info("wrote movie %s (%d frames, %g fps)", self.path, self.n_frames, self.fps)
         return self.path
+
+    def abort(self) -> None:
+        """Stop without a movie: ffmpeg killed, its temporary file removed, nothing left
+        under the movie's name (a writer closed already is left as it is)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._proc is None:
+            return
+        self._proc.kill()
+        self._failure = self._failure or OSError("aborted")     # the feeder drops what is queued
+        self._queue.put(None)
+        self._feeder.join()
+        self._proc.wait()
+        with contextlib.suppress(OSError):
+            self._proc.stdin.close()
+        self._errors.close()
+        self._discard()
 
     def _discard(self) -> None:
         if self._tmp is not None:
