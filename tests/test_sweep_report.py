@@ -116,3 +116,17 @@ def test_bad_report_input_one_line_nothing_written(swept, tmp_path, capsys, what
         assert not out.exists()
     else:
         assert out.read_text() == "x"
+
+
+def test_a_gamma_that_cannot_be_fitted_says_which_delta_entered(swept, tmp_path, caplog):
+    """With delta = 0 and one delta > 0 left, gamma cannot be fitted (delta = 0 cannot enter
+    a power law): the report still draws, and its note names the delta that entered."""
+    import shutil
+    d = tmp_path / "sweep"
+    shutil.copytree(swept, d)
+    for f in d.glob("delta=1.000_*.h5"):
+        f.unlink()
+    with caplog.at_level("WARNING", logger="taichi_shrink"):
+        assert cli("report", str(d), "--out", str(tmp_path / "figs")) == 0
+    said = " ".join(r.getMessage() for r in caplog.records)
+    assert "no fit of gamma" in said and "those > 0 with max M_av > 0 enter: 0.5)" in said, said

@@ -236,7 +236,9 @@ class Report:
                 return fit_gamma(d, m, e)
             return fit_gamma(d, m)
         except ParameterError as exc:
-            self.notes.append(f"{self._series_label(key) or 'all runs'}: no fit of gamma ({exc})")
+            self.notes.append(f"{self._series_label(key) or 'all runs'}: no fit of gamma ({exc}; of the "
+                              f"delta swept, those > 0 with max M_av > 0 enter: "
+                              f"{', '.join(f'{x:g}' for x in d)})")
             return None
 
     def _low(self) -> dict[str, Any] | None:
