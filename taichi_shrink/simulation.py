@@ -16,6 +16,7 @@ it alone.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -34,7 +35,8 @@ from .params import Params
 from .runfile import RunData, check_run_path, versions, write_run
 from .runtime import current, init
 
-__all__ = ["Simulation", "RunResult", "simulate", "simulate_batch", "Observer"]
+__all__ = ["Simulation", "RunResult", "simulate", "simulate_batch", "Observer", "read_checkpoint",
+           "CHECKPOINT_FORMAT"]
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +80,41 @@ class RunResult:
     @property
     def broken_fraction(self) -> float:
         return float(np.isfinite(self.broken_at).mean()) if self.broken_at.size else 0.0
+
+
+#: what a checkpoint file says it is (its metadata's ``format``): an npz archive of the
+#: engine's state arrays (:meth:`Engine.state_arrays`), the history (``hist_*``) and the
+#: stored snapshots' arrays (``snap{k}_{sample}_{name}``), and ``meta_json``, the UTF-8
+#: JSON of everything else: no pickles, so reading one runs no code of the file's
+CHECKPOINT_FORMAT = "taichi-shrink checkpoint 2"
+#: the columns of a history row, as a checkpoint stores them
+_HIST_COLUMNS = ("step", "time", "strain", "broken", "kinetic_energy")
+
+
+def _plain(x):
+    """numpy scalars as the Python numbers JSON takes (the same values)."""
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"a {type(x).__name__} is not written to a checkpoint")
+
+
+def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The metadata and the arrays of a checkpoint file (:data:`CHECKPOINT_FORMAT`);
+    InputFileError naming the file where it cannot be read or is no checkpoint of this
+    version."""
+    from .errors import InputFileError
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        if "meta_json" not in arrays:
+            raise ValueError("no checkpoint metadata: an earlier version's checkpoint, or no checkpoint")
+        meta = json.loads(arrays.pop("meta_json").tobytes().decode())
+        if not isinstance(meta, dict) or meta.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"not a {CHECKPOINT_FORMAT!r} file")
+    except Exception as exc:
+        raise InputFileError(f"checkpoint {str(path)!r} cannot be read ({exc}); remove it to start the "
+                             f"run afresh") from None
+    return meta, arrays
 
 
 def _first_step_at(target: float, per_step: float) -> int:
@@ -375,47 +412,59 @@ class Simulation:
 
     # ----------------------------------------------------------------- checkpoints
     def _save_checkpoint(self, path: Path) -> None:
-        """Write the whole evolving state to ``path`` (npz, temporary file + rename)."""
-        import pickle
+        """Write the whole evolving state to ``path`` (:func:`read_checkpoint`), atomically."""
         e, rs = self.engine, self._rs
         arrays = e.state_arrays()           # in the model's order, whatever the engine stores
-        meta = {"params": [p.to_json() for p in self.params], "n": self.n, "strain": self.strain,
-                "hist": rs.hist, "snap_rows": rs.snap_rows, "snap_targets": rs.snap_targets, "snaps": rs.snaps,
+        meta = {"format": CHECKPOINT_FORMAT, "params": [p.to_json() for p in self.params], "n": self.n,
+                "strain": self.strain, "until": self._until, "snaps": rs.snaps, "snap_targets": rs.snap_targets,
                 "next_record": rs.next_record, "rec_k": rs.rec_k, "seg": getattr(rs, "seg", None),
-                "next_ckpt": rs.next_ckpt, "relax_k": rs.relax_k, "resumed": rs.resumed, "until": self._until}
-        arrays["meta"] = np.frombuffer(pickle.dumps(meta), dtype=np.uint8)
+                "next_ckpt": rs.next_ckpt, "relax_k": rs.relax_k, "resumed": rs.resumed, "snap_rows": []}
+        # history rows: step, time, strain, broken counts (S,), kinetic energies (S,)
+        for k, name in enumerate(_HIST_COLUMNS):
+            arrays[f"hist_{name}"] = np.array([h[k] for h in rs.hist])
+        for k, (strain, states) in enumerate(rs.snap_rows):
+            row = []
+            for s, state in enumerate(states):
+                scalars, names = {}, []
+                for name, value in vars(state).items():
+                    if isinstance(value, np.ndarray):
+                        arrays[f"snap{k}_{s}_{name}"] = value
+                        names.append(name)
+                    else:
+                        scalars[name] = value
+                row.append({"scalars": scalars, "arrays": names})
+            meta["snap_rows"].append([strain, row])
+        arrays["meta_json"] = np.frombuffer(json.dumps(meta, default=_plain).encode(), dtype=np.uint8)
         path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(path, hidden=True) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
         log.debug("checkpoint at strain %.6g written to %s", self.strain, path)
 
     def _load_checkpoint(self, path: Path) -> None:
-        import pickle
         from .errors import InputFileError
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-            meta = pickle.loads(arrays.pop("meta").tobytes())
-        except Exception as exc:
-            raise InputFileError(f"checkpoint {str(path)!r} cannot be read ({exc}); remove it to start the "
-                                 f"run afresh") from None
+        meta, arrays = read_checkpoint(path)
         if meta["params"] != [p.to_json() for p in self.params] or meta["until"] != self._until:
             raise InputFileError(f"checkpoint {str(path)!r} belongs to other parameters; remove it to "
                                  f"start the run afresh")
         try:
             self.engine.set_state_arrays(arrays)
-        except (KeyError, ValueError, IndexError) as exc:
+            hist = [[int(row[0]), *row[1:]] for row in
+                    zip(*(arrays[f"hist_{name}"] for name in _HIST_COLUMNS))]
+            snap_rows = [(strain, [SimpleNamespace(**state["scalars"],
+                                                   **{n: arrays[f"snap{k}_{s}_{n}"] for n in state["arrays"]})
+                                   for s, state in enumerate(row)])
+                         for k, (strain, row) in enumerate(meta["snap_rows"])]
+        except (KeyError, ValueError, IndexError, TypeError) as exc:
             raise InputFileError(f"checkpoint {str(path)!r} does not hold this run's state ({exc}); remove "
                                  f"it to start the run afresh") from None
         self.n, self.strain = meta["n"], meta["strain"]
         rs = self._rs
-        rs.hist, rs.snap_rows, rs.snaps = meta["hist"], meta["snap_rows"], meta["snaps"]
+        rs.hist, rs.snap_rows, rs.snaps, rs.snap_targets = hist, snap_rows, meta["snaps"], meta["snap_targets"]
         rs.next_record, rs.next_ckpt, rs.relax_k = meta["next_record"], meta["next_ckpt"], meta["relax_k"]
         rs.rec_k = meta["rec_k"]
-        rs.snap_targets = list(meta.get("snap_targets", [r[0] for r in rs.snap_rows]))
-        rs.resumed = [*meta.get("resumed", []), self.strain]
-        if meta.get("seg") is not None:
-            rs.seg = meta["seg"]
+        rs.resumed = [*meta["resumed"], self.strain]
+        if meta["seg"] is not None:
+            rs.seg = tuple(meta["seg"])
         log.info("resuming from %s at strain %.6g (step %d)", path, self.strain, self.n)
 
     def _resume_observers(self) -> None:
@@ -434,14 +483,7 @@ class Simulation:
     @staticmethod
     def checkpoint_strain(path: str | Path) -> float:
         """The strain a checkpoint file holds the state of (InputFileError: unreadable)."""
-        import pickle
-        from .errors import InputFileError
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return float(pickle.loads(z["meta"].tobytes())["strain"])
-        except Exception as exc:
-            raise InputFileError(f"checkpoint {str(path)!r} cannot be read ({exc}); remove it to start the "
-                                 f"run afresh") from None
+        return float(read_checkpoint(path)[0]["strain"])
 
     def _results(self, hist, snap_rows, wall) -> list[RunResult]:
         m = self.model

@@ -192,3 +192,33 @@ def test_sigterm_ends_a_run_as_ctrl_c_does(ti_f64, tmp_path, capsys):
     assert "resumed         at step" in capsys.readouterr().out
     np.testing.assert_array_equal(read_run(out).attrs["resumed_at"], [at])
     assert not ckpt.exists()
+
+
+def test_a_checkpoint_holds_no_pickle_and_restores_the_stored_snapshots(ti_f64, tmp_path):
+    """A checkpoint is arrays and JSON only (read with allow_pickle=False, nothing of the
+    file's run as code); the snapshots stored before it come back bit for bit; a file of
+    the earlier layout, whose metadata was pickled, is refused unread."""
+    import json
+    import pickle
+
+    from taichi_shrink.simulation import CHECKPOINT_FORMAT
+    p = ts.Params(L=8, until=0.004, seed=3, strain_rate=1.0)
+    ckpt = tmp_path / "c.npz"
+    with pytest.raises(KeyboardInterrupt):
+        simulate(p, checkpoint=ckpt, checkpoint_every=0.001, snapshot_at=[0.0015, 0.003],
+                 observers=[Interrupt(0.0025)])
+    with np.load(ckpt, allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+        meta = json.loads(z["meta_json"].tobytes().decode())
+    assert meta["format"] == CHECKPOINT_FORMAT and len(meta["snap_rows"]) == 1 and meta["snaps"] == [0.003]
+    res = simulate(p, checkpoint=ckpt, resume=True, snapshot_at=[0.0015, 0.003])
+    ref = simulate(p, snapshot_at=[0.0015, 0.003])
+    assert sorted(res.data.snapshots) == sorted(ref.data.snapshots) and len(ref.data.snapshots["strain"]) == 2
+    for k in ref.data.snapshots:
+        np.testing.assert_array_equal(res.data.snapshots[k], ref.data.snapshots[k], err_msg=k)
+    for k in ref.data.history:
+        np.testing.assert_array_equal(res.data.history[k], ref.data.history[k], err_msg=k)
+    old = tmp_path / "old.npz"
+    np.savez(old, meta=np.frombuffer(pickle.dumps({"strain": 0.1}), dtype=np.uint8))
+    with pytest.raises(ts.InputFileError, match="an earlier version's checkpoint"):
+        Simulation.checkpoint_strain(old)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import logging
 import os
-import pickle
 import signal
 import subprocess
 import sys
@@ -15,15 +14,15 @@ import time
 import numpy as np
 
 from taichi_shrink import Params
+from taichi_shrink.errors import InputFileError
 from taichi_shrink.runfile import read_run
-from taichi_shrink.simulation import simulate
+from taichi_shrink.simulation import Simulation, simulate
 
 PARAMS = dict(L=8, delta=0.5, seed=11, until=0.04, strain_rate=1.0, threads=1)
 
 
 def _checkpoint_strain(path) -> float:
-    with np.load(path, allow_pickle=False) as z:
-        return float(pickle.loads(z["meta"].tobytes())["strain"])
+    return Simulation.checkpoint_strain(path)
 
 
 def test_killed_run_resumes_bit_identically(ti_f64, tmp_path, caplog):
@@ -78,5 +77,5 @@ def test_killed_run_resumes_bit_identically(ti_f64, tmp_path, caplog):
 def _safe_strain(path) -> float:
     try:
         return _checkpoint_strain(path)
-    except (OSError, ValueError, KeyError, EOFError, pickle.UnpicklingError):
+    except InputFileError:
         return -1.0        # replaced while being read

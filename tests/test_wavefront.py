@@ -206,10 +206,8 @@ def test_checkpoint_of_a_layer_stored_by_levels_is_in_the_models_order(ti_f64, m
     checkpoint ends bit for bit as the uninterrupted run; the checkpoint holds the state
     in the model's order (the straightforward step's state at its step, element by
     element)."""
-    import pickle
-
     from taichi_shrink.engine import engine as engine_module
-    from taichi_shrink.simulation import Simulation
+    from taichi_shrink.simulation import Simulation, read_checkpoint
 
     class Crash:
         def next_strain(self):
@@ -230,9 +228,7 @@ def test_checkpoint_of_a_layer_stored_by_levels_is_in_the_models_order(ti_f64, m
     assert sim.engine._order is not None
     with pytest.raises(KeyboardInterrupt):
         sim.run(checkpoint=ck, checkpoint_every=0.005, observers=[Crash()])
-    with np.load(ck) as z:
-        arrays = {k: z[k] for k in z.files}
-    meta = pickle.loads(arrays.pop("meta").tobytes())
+    meta, arrays = read_checkpoint(ck)
     # the straightforward step, in the model's order, to the checkpoint's step
     upto = Simulation([p.replace(until=meta["strain"])], serial=False)
     assert upto.engine._order is None
