@@ -274,12 +274,17 @@ def test_machine_line_names_the_cpu_and_its_caches():
 @pytest.mark.parametrize("argv, says", [
     (["sweep", "--out", "{tmp}/s"], "the finished runs are kept; repeat the command to resume"),
     (["run", "--out", "{tmp}/a.h5"], "no run file was written for the unfinished run"),
-    (["render", "{tmp}/a.h5", "--at", "0.01", "--out", "{tmp}/a.png"], "no picture was written"),
+    (["render", "{tmp}/a.h5", "--at", "0.01", "--out", "{tmp}/a.png"], "no picture or movie was written"),
 ])
-def test_an_interrupted_command_says_what_it_leaves(monkeypatch, tmp_path, capsys, argv, says):
+@pytest.mark.parametrize("stop, status, how", [(KeyboardInterrupt, 130, "interrupted"),
+                                               ("Terminated", 143, "terminated")])
+def test_an_interrupted_command_says_what_it_leaves(monkeypatch, tmp_path, capsys, argv, says, stop, status, how):
     """Ctrl-C in a command: exit status 130 and one line on stderr that says what the
-    command leaves behind (a sweep: its finished runs, and how to resume), no traceback."""
+    command leaves behind (a sweep: its finished runs, and how to resume), no traceback;
+    SIGTERM (Terminated, which the command line raises for it) the same, with 143."""
     import taichi_shrink.cli as cli
+    from taichi_shrink.errors import Terminated
+    stop = Terminated if stop == "Terminated" else stop
 
     real = cli.build_parser
 
@@ -287,16 +292,16 @@ def test_an_interrupted_command_says_what_it_leaves(monkeypatch, tmp_path, capsy
         p = real()
 
         def interrupted(args):
-            raise KeyboardInterrupt
+            raise stop
 
         for action in p._subparsers._group_actions:
             action.choices[argv[0]].set_defaults(func=interrupted)
         return p
 
     monkeypatch.setattr(cli, "build_parser", parser)
-    assert cli.main([a.format(tmp=tmp_path) for a in argv]) == 130
+    assert cli.main([a.format(tmp=tmp_path) for a in argv]) == status
     err = capsys.readouterr().err
-    assert err.strip().splitlines()[-1] == f"taichi-shrink: interrupted; {cli._INTERRUPTED[argv[0]]}"
+    assert err.strip().splitlines()[-1] == f"taichi-shrink: {how}; {cli._INTERRUPTED[argv[0]]}"
     assert says in err and "Traceback" not in err
 
 
