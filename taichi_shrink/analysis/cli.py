@@ -18,8 +18,8 @@ as datasets of the group ``stats`` (``file`` as UTF-8 strings) and one row per r
 the group ``runs`` (file, delta, seed, final_strain, eps_k, eps_c, max_M2_over_M1, m0 [g],
 n_polygons, n_beams); it is readable with h5py alone.
 
-The lead's ``taichi_shrink/cli.py`` wires :func:`add_analyze_arguments` and
-:func:`cmd_analyze` into the ``taichi-shrink`` command; errors are raised as
+``taichi_shrink/cli.py`` wires :func:`add_analyze_arguments` and :func:`cmd_analyze` into
+the ``taichi-shrink`` command; errors are raised as
 :class:`~taichi_shrink.errors.TaichiShrinkError` for it to report.
 """
 
