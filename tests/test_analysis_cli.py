@@ -168,3 +168,17 @@ def test_the_command_line_imports_no_fits_and_every_analysis_name_resolves():
     assert set(dir(analysis)) >= set(analysis.__all__)
     with pytest.raises(AttributeError):
         analysis.no_such_name
+
+
+def test_progress_bar_over_several_run_files_on_stderr(runs, tmp_path, capsys):
+    """Several run files: a progress bar on stderr (stdout keeps only the result line);
+    -q, or one file, none. The table is the same either way."""
+    out, quiet = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert cmd_analyze(parse([*runs, "--grid", "5", "--out", str(out)])) == 0
+    got = capsys.readouterr()
+    assert "run files" in got.err and "2/2" in got.err and "run files" not in got.out
+    assert cmd_analyze(parse([*runs, "--grid", "5", "--out", str(quiet), "-q"])) == 0
+    assert "run files" not in capsys.readouterr().err
+    assert out.read_bytes() == quiet.read_bytes()
+    assert cmd_analyze(parse([runs[0], "--grid", "5", "--out", str(quiet)])) == 0
+    assert "run files" not in capsys.readouterr().err

@@ -3,7 +3,7 @@
 ::
 
     taichi-shrink analyze RUN.h5 [RUN.h5 ...] [--strains a,b,c | --grid N]
-                          [--include-boundary] --out stats.csv|stats.h5
+                          [--include-boundary] --out stats.csv|stats.h5 [-q]
 
 One row per run and strain with the columns (masses in units of m0, the mean polygon
 mass; ``fragments`` counts every fragment, M1 and M2 leave the largest out)::
@@ -70,6 +70,7 @@ def add_analyze_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
                              "(default: they are the wall, in no fragment)")
     parser.add_argument("--out", required=True, metavar="stats.csv|stats.h5",
                         help="output table: .csv, or .h5/.hdf5 for HDF5")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -96,32 +97,23 @@ def _out_format(out: str | os.PathLike) -> str:
 
 
 def analyze(runs: Sequence[str | os.PathLike], *, strains: Sequence[float] | None = None,
-            grid: int | None = None, include_boundary: bool = False
+            grid: int | None = None, include_boundary: bool = False, progress: bool = False
             ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """The table of ``taichi-shrink analyze`` as columns: (rows, per-run summary)."""
+    """The table of ``taichi-shrink analyze`` as columns: (rows, per-run summary);
+    ``progress``: a progress bar on stderr over the run files (where there are several)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
     if strains is None and grid is None:
         grid = DEFAULT_GRID
     rows: dict[str, list] = {c: [] for c in COLUMNS}
     per_run: dict[str, list] = {c: [] for c in _RUN_COLUMNS}
-    for path in runs:
-        net = BeamNetwork.from_run(path)
-        if strains is not None:
-            net.check_strains(strains)
-        obs = RunObservables(strains=strains, grid=grid, include_boundary=include_boundary).compute(net)
-        cols = obs.stats.columns()
-        k = len(obs.stats)
-        for c, v in cols.items():
-            rows[c].append(np.asarray(v))
-        for c, v in (("delta", obs.delta), ("seed", obs.seed), ("eps_k", obs.onset_strain),
-                     ("eps_c", obs.critical_strain), ("file", str(path))):
-            rows[c].append(np.full(k, v, dtype=object if c == "file" else None))
-        for c, v in (("file", str(path)), ("delta", obs.delta), ("seed", obs.seed),
-                     ("final_strain", net.final_strain), ("eps_k", obs.onset_strain),
-                     ("eps_c", obs.critical_strain), ("max_M2_over_M1", obs.max_M2_over_M1),
-                     ("m0", net.m0), ("n_polygons", net.n_polygons), ("n_beams", net.n_beams)):
-            per_run[c].append(v)
-        log.debug("%s: delta=%g seed=%d eps_k=%.6g eps_c=%.6g max M2/M1=%.6g", path, obs.delta,
-                 obs.seed, obs.onset_strain, obs.critical_strain, obs.max_M2_over_M1)
+    bar = Progress(TextColumn("[bold]run files[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                   disable=not (progress and len(runs) > 1), console=Console(stderr=True))
+    with bar:
+        task = bar.add_task("runs", total=len(runs))
+        for path in runs:
+            _analyze_one(path, strains, grid, include_boundary, rows, per_run)
+            bar.advance(task)
     table = {c: np.concatenate(v) for c, v in rows.items()}
     for c in _INT_COLUMNS:
         table[c] = table[c].astype(np.int64)
@@ -129,6 +121,28 @@ def analyze(runs: Sequence[str | os.PathLike], *, strains: Sequence[float] | Non
     runs_t = {c: np.asarray(v) for c, v in per_run.items()}
     runs_t["file"] = runs_t["file"].astype(str)
     return table, runs_t
+
+
+def _analyze_one(path, strains, grid, include_boundary, rows: dict[str, list], per_run: dict[str, list]) -> None:
+    """Append one run file's rows and summary to the columns of :func:`analyze`."""
+    net = BeamNetwork.from_run(path)
+    if strains is not None:
+        net.check_strains(strains)
+    obs = RunObservables(strains=strains, grid=grid, include_boundary=include_boundary).compute(net)
+    cols = obs.stats.columns()
+    k = len(obs.stats)
+    for c, v in cols.items():
+        rows[c].append(np.asarray(v))
+    for c, v in (("delta", obs.delta), ("seed", obs.seed), ("eps_k", obs.onset_strain),
+                 ("eps_c", obs.critical_strain), ("file", str(path))):
+        rows[c].append(np.full(k, v, dtype=object if c == "file" else None))
+    for c, v in (("file", str(path)), ("delta", obs.delta), ("seed", obs.seed),
+                 ("final_strain", net.final_strain), ("eps_k", obs.onset_strain),
+                 ("eps_c", obs.critical_strain), ("max_M2_over_M1", obs.max_M2_over_M1),
+                 ("m0", net.m0), ("n_polygons", net.n_polygons), ("n_beams", net.n_beams)):
+        per_run[c].append(v)
+    log.debug("%s: delta=%g seed=%d eps_k=%.6g eps_c=%.6g max M2/M1=%.6g", path, obs.delta,
+              obs.seed, obs.onset_strain, obs.critical_strain, obs.max_M2_over_M1)
 
 
 def write_table(out: str | os.PathLike, table: dict[str, np.ndarray],
@@ -180,7 +194,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         raise ParameterError(f"parameter 'grid' = {grid!r} is out of range; allowed: an integer >= 2")
     include_boundary = bool(getattr(args, "include_boundary", False))
     t0 = time.perf_counter()
-    table, runs = analyze(args.runs, strains=strains, grid=grid, include_boundary=include_boundary)
+    table, runs = analyze(args.runs, strains=strains, grid=grid, include_boundary=include_boundary,
+                          progress=not getattr(args, "quiet", False))
     p = write_table(args.out, table, runs, attrs={"include_boundary": include_boundary})
     dt = time.perf_counter() - t0
     log.debug("analysed %d runs in %.3f s", len(args.runs), dt)
