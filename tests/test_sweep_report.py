@@ -130,3 +130,11 @@ def test_a_gamma_that_cannot_be_fitted_says_which_delta_entered(swept, tmp_path,
         assert cli("report", str(d), "--out", str(tmp_path / "figs")) == 0
     said = " ".join(r.getMessage() for r in caplog.records)
     assert "no fit of gamma" in said and "those > 0 with max M_av > 0 enter: 0.5)" in said, said
+
+
+def test_report_shows_its_progress_on_stderr(swept, tmp_path, capsys):
+    """A progress bar over the run files on stderr while they are read; -q: none."""
+    assert cli("report", str(swept), "--out", str(tmp_path / "a"), "--bootstrap", "0") == 0
+    assert "9/9" in capsys.readouterr().err
+    assert cli("report", str(swept), "--out", str(tmp_path / "b"), "--bootstrap", "0", "-q") == 0
+    assert "9/9" not in capsys.readouterr().err

@@ -211,12 +211,20 @@ class Ensemble:
         self.ignore = frozenset(ignore)
         self._groups: list[EnsembleGroup] | None = None
 
-    def compute(self, runs: Iterable[RunLike]) -> "Ensemble":
-        """Read every run, group, and evaluate; returns self."""
+    def compute(self, runs: Iterable[RunLike], progress: bool = False) -> "Ensemble":
+        """Read every run, group, and evaluate; returns self. ``progress``: a progress bar
+        on stderr while the runs are read (where there are several)."""
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+        runs = list(runs)
         hist = []
-        for r in runs:
-            h = FragmentHistory(self.include_boundary).compute(r)
-            hist.append(h)
+        bar = Progress(TextColumn("[bold]run files[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                       disable=not (progress and len(runs) > 1), console=Console(stderr=True))
+        with bar:
+            task = bar.add_task("runs", total=len(runs))
+            for r in runs:
+                hist.append(FragmentHistory(self.include_boundary).compute(r))
+                bar.advance(task)
         if not hist:
             raise ParameterError("an ensemble needs at least one run file; got none")
         params = [h.network.params for h in hist]

@@ -178,6 +178,7 @@ def add_report_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
                         help=f"bootstrap resamples for the errors of tau and m_c (default {DEFAULT_BOOTSTRAP})")
     parser.add_argument("--include-boundary", action="store_true",
                         help="count the fixed boundary polygons as fragment polygons")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -185,7 +186,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     """Run ``taichi-shrink report``; returns 0."""
     from .report import make_report
     make_report(args.dir, args.out, grid=args.grid, per_decade=args.per_decade,
-                n_bootstrap=args.bootstrap, include_boundary=args.include_boundary)
+                n_bootstrap=args.bootstrap, include_boundary=args.include_boundary,
+                progress=not getattr(args, "quiet", False))
     return 0
 
 

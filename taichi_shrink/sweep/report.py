@@ -173,13 +173,15 @@ class Report:
         return MassDistribution(per_decade=self.per_decade, include_boundary=self.include_boundary).compute(
             [str(f) for f in files], strain)
 
-    def compute(self, files: Sequence[str | Path]) -> "Report":
-        """Analyse the run ``files``; returns self."""
+    def compute(self, files: Sequence[str | Path], progress: bool = False) -> "Report":
+        """Analyse the run ``files`` (``progress``: a bar on stderr while they are read);
+        returns self."""
         from ..analysis import Ensemble, fit_cutoff_powerlaw, fit_lognormal
         from ..analysis.network import BeamNetwork
         files = [str(f) for f in files]
         self.files = files
-        self.ensemble = Ensemble(grid=self.grid, include_boundary=self.include_boundary).compute(files)
+        self.ensemble = Ensemble(grid=self.grid, include_boundary=self.include_boundary).compute(
+            files, progress=progress)
         self.keys = self.ensemble.group_keys
         self.other_keys = [k for k in self.keys if k != "delta"]
         self.eps_th = float(BeamNetwork.from_run(files[0]).params.get("eps_th", math.nan))
@@ -545,11 +547,12 @@ def _atomic(path: Path, write) -> None:
 
 def make_report(directory: str | Path, out: str | Path, *, grid: int = DEFAULT_GRID,
                 per_decade: float = DEFAULT_PER_DECADE, n_bootstrap: int = DEFAULT_BOOTSTRAP,
-                include_boundary: bool = False) -> Report:
-    """Analyse the sweep in ``directory`` and write its figures and table into ``out``."""
+                include_boundary: bool = False, progress: bool = False) -> Report:
+    """Analyse the sweep in ``directory`` and write its figures and table into ``out``
+    (``progress``: a progress bar on stderr while the run files are read)."""
     rep = Report(grid=grid, per_decade=per_decade, n_bootstrap=n_bootstrap, include_boundary=include_boundary)
     out = Path(out)
     _check_out(out)
-    rep.compute(sweep_files(directory))
+    rep.compute(sweep_files(directory), progress=progress)
     rep.write(out)
     return rep
