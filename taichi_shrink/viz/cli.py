@@ -141,9 +141,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     from ..runfile import read_run
     from ..runtime import current, init
     from .frames import FrameRenderer, check_mode, check_width
-    from .movie import write_png
+    from .movie import MOVIE_SUFFIXES, write_png
 
-    from .movie import MOVIE_SUFFIXES
     mode = check_mode(args.mode)
     out = Path(args.out)
     if out.suffix.lower() in MOVIE_SUFFIXES:
