@@ -181,10 +181,45 @@ def test_render_movie_of_the_crack_evolution(ti_cpu, lattice, run_file, tmp_path
     assert len(_decode(tmp_path / "f.mp4")[1]) == 201
 
 
+def test_render_strain_movie_of_the_stored_states(ti_cpu, lattice, run_file, tmp_path):
+    """Mode strain: a frame at each state the run file stores, in the order of their
+    strains, each nearest to the still of its own state."""
+    import dataclasses
+    from taichi_shrink.viz.frames import FrameRenderer
+    path, data = run_file
+    rng = np.random.default_rng(8)
+    n, b = lattice.n_polygons, lattice.n_beams
+    strains = np.array([0.03, 0.01, 0.045])                     # stored out of order
+    broken_at = np.nan_to_num(data.beams["broken_at"], nan=np.inf)
+    beam_strain = np.stack([np.where(broken_at <= e, np.nan, rng.uniform(0, 0.03, b)) for e in strains])
+    snap = {"strain": strains, "displacement": rng.normal(0, 0.05, (3, n, 2)),
+            "rotation": rng.normal(0, 0.02, (3, n)), "beam_strain": beam_strain}
+    many = tmp_path / "many.h5"
+    write_run(many, dataclasses.replace(data, snapshots=snap))
+    out = tmp_path / "strain.mp4"
+    assert cmd_render(parse(many, "--mode", "strain", "--out", out, "--width", 192, "-q")) == 0
+    frames = _decode(out)[1]
+    assert len(frames) == 3
+    renderer = FrameRenderer(lattice, 0.03, width=192)
+    stills = [renderer.render("strain", displacement=snap["displacement"][k], rotation=snap["rotation"][k],
+                              beam_strain=beam_strain[k], broken=np.isnan(beam_strain[k]),
+                              strain=float(strains[k])).astype(np.float64) for k in (1, 0, 2)]
+    renderer.close()
+    for k, f in enumerate(frames):
+        err = [np.abs(f - s).mean() for s in stills]
+        assert int(np.argmin(err)) == k, (k, err)
+    # a run file without stored states has no strain movie
+    bare = tmp_path / "bare.h5"
+    write_run(bare, dataclasses.replace(data, snapshots={}))
+    with pytest.raises(ParameterError, match=r"'mode' = 'strain'.*stores none.*--snapshot-at"):
+        cmd_render(parse(bare, "--mode", "strain", "--out", tmp_path / "n.mp4", "-q"))
+    assert not (tmp_path / "n.mp4").exists()
+
+
 def test_render_movie_bad_inputs_and_interruption(ti_cpu, run_file, tmp_path, monkeypatch):
     path, _ = run_file
     out = tmp_path / "m.mp4"
-    for argv, match in [(("--mode", "strain"), r"'mode' = 'strain'.*run --movie"),
+    for argv, match in [(("--mode", "strain", "--frame-every", 0.01), r"'--frame-every': a movie of mode"),
                         (("--at", 0.02), r"'--at' = 0.02 draws one picture"),
                         (("--colorbar",), r"'--colorbar'"),
                         (("--fps", 0), r"'fps' = 0"),

@@ -6,9 +6,10 @@
 Modes ``fragments``, ``cracks`` and ``lattice`` need only the lattice and ``beams/broken_at``
 (a beam is broken at strain ``at`` when ``broken_at <= at``), drawn on the layer at rest;
 mode ``strain`` needs the state (displacements, rotations, beam strains) stored in the run
-file's snapshots at that strain, so it makes stills only. A movie has a frame at every
-multiple of ``frame_every`` from 0 to the run's final strain, as ``run --movie`` has, and
-costs the run nothing: the crack evolution of any stored run, of every run of a sweep.
+file's snapshots at that strain. A movie has a frame at every multiple of ``frame_every``
+from 0 to the run's final strain, as ``run --movie`` has, and costs the run nothing: the
+crack evolution of any stored run, of every run of a sweep; in mode ``strain`` it has a
+frame at each stored state (``run --snapshot-at``).
 """
 
 from __future__ import annotations
@@ -69,7 +70,8 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
                         help="imposed strain of the picture (a PNG)")
     parser.add_argument("--mode", default="fragments", metavar="MODE",
                         help=f"one of {', '.join(MODES)} (default: fragments); 'strain' needs a "
-                             f"snapshot stored at that strain (run --snapshot-at), so it draws no movie")
+                             f"snapshot stored at that strain (run --snapshot-at); its movie has a frame "
+                             f"at each stored one")
     parser.add_argument("--out", required=True, metavar="F.png|M.mp4",
                         help="PNG file to write (with --at), or MP4 movie of the crack evolution")
     parser.add_argument("--width", type=int, default=None, metavar="W",
@@ -196,8 +198,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
     """``render ... --out M.mp4``: frames at 0, frame_every, 2 frame_every, ... up to the
-    run's final strain, each drawn from ``broken_at`` on the layer at rest, streamed into
-    the movie. Interrupted, it leaves no movie (nor a temporary file)."""
+    run's final strain, each drawn from ``broken_at`` on the layer at rest; in mode
+    ``strain``, a frame at each state the run file stores, in the order of their strains.
+    Streamed into the movie; interrupted, it leaves no movie (nor a temporary file)."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -210,22 +213,35 @@ def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
     if args.at is not None:
         raise ParameterError(f"option '--at' = {args.at:g} draws one picture: give --out F.png for it; a "
                              f"movie (--out {str(out)!r}) has its frames every --frame-every of strain")
-    if mode == "strain":
-        raise ParameterError("parameter 'mode' = 'strain': a strain frame needs the layer's state, which a "
-                             "run file keeps only at its snapshot strains; make a strain movie while the run "
-                             "goes (taichi-shrink run --movie), or choose cracks, fragments or lattice")
     if args.colorbar:
         raise ParameterError("option '--colorbar' is for a still of mode 'strain'; a movie has no colour bar")
+    if mode == "strain" and args.frame_every is not None:
+        raise ParameterError("option '--frame-every': a movie of mode 'strain' has a frame at each state the "
+                             "run file stores (run --snapshot-at), not at chosen strains; leave it out")
     fps = check_fps(30.0 if args.fps is None else args.fps)
     writer = MovieWriter(out, fps)                      # checks the path before anything is read
-    run = read_run(args.run, snapshots=False)
+    run = read_run(args.run, snapshots=(mode == "strain"))
     lattice = lattice_from_run(run)
     check_width(args.width, lattice.L)
-    final = float(run.final_strain)
-    every = check_frame_every(final / 200.0 if args.frame_every is None else args.frame_every)
-    # the frames of run --movie: k * every for k = 0, 1, ... up to the final strain
-    strains = every * np.arange(math.floor(final / every * (1 + 1e-12)) + 1)
     broken_at = np.nan_to_num(np.asarray(run.broken_at, dtype=np.float64), nan=np.inf)
+    if mode == "strain":
+        snap = run.snapshots
+        strains = np.asarray(snap.get("strain", np.zeros(0)), dtype=np.float64).reshape(-1)
+        if strains.size == 0:
+            raise ParameterError(f"parameter 'mode' = 'strain': a strain frame needs the layer's state, and run "
+                                 f"file {run.path!r} stores none; store states while the run goes (run "
+                                 f"--snapshot-at E1,E2,...) or make the movie then (run --movie), or choose "
+                                 f"cracks, fragments or lattice")
+        for key in ("displacement", "rotation", "beam_strain"):
+            if key not in snap:
+                raise InputFileError(f"run file {run.path!r} has no dataset snapshots/{key}")
+        order = np.argsort(strains, kind="stable")
+    else:
+        final = float(run.final_strain)
+        every = check_frame_every(final / 200.0 if args.frame_every is None else args.frame_every)
+        # the frames of run --movie: k * every for k = 0, 1, ... up to the final strain
+        strains = every * np.arange(math.floor(final / every * (1 + 1e-12)) + 1)
+        order = np.arange(len(strains))
     if current() is None:
         init(arch="cpu", threads=0)
     renderer = FrameRenderer(lattice, run.beams.get("eps_th", run.params.get("eps_th", 1.0)), args.width)
@@ -235,8 +251,14 @@ def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
     try:
         with progress:
             task = progress.add_task("frames", total=len(strains))
-            for eps in strains:
-                frame = renderer.render(mode, broken=broken_at <= eps, strain=float(eps), yuv=planes)
+            for k in order:
+                eps = float(strains[k])
+                state = {}
+                if mode == "strain":             # the stored state, broken where its beam strain is NaN
+                    state = dict(displacement=snap["displacement"][k], rotation=snap["rotation"][k],
+                                 beam_strain=snap["beam_strain"][k])
+                broken = (broken_at <= eps) | (np.isnan(state["beam_strain"]) if state else False)
+                frame = renderer.render(mode, broken=broken, strain=eps, yuv=planes, **state)
                 writer.append(frame, planes)
                 planes = np.empty_like(planes)          # the writer keeps the planes it was given
                 progress.advance(task)
@@ -246,5 +268,6 @@ def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
         raise
     finally:
         renderer.close()
-    log.debug("movie %s: mode %s, %d frames every %g of strain to %g", out, mode, len(strains), every, final)
+    log.debug("movie %s: mode %s, %d frames at strains %g to %g", out, mode, len(strains), strains.min(),
+              strains.max())
     return 0
