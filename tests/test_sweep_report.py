@@ -13,7 +13,8 @@ import pytest
 
 from taichi_shrink.analysis import Ensemble, MassDistribution, fit_cutoff_powerlaw, fit_gamma, fit_lognormal
 from taichi_shrink.sweep import read_manifest
-from taichi_shrink.sweep.report import FIGURES, TABLE_COLUMNS, low_delta_strains
+from taichi_shrink.sweep.report import (CURVE_COLUMNS, DATA_FILES, DISTRIBUTION_COLUMNS, FIGURES,
+                                        TABLE_COLUMNS, low_delta_strains)
 
 
 def cli(*argv: str) -> int:
@@ -58,7 +59,7 @@ def test_every_figure_and_the_table_are_written(report):
         assert (report / f"{name}.pdf").read_bytes()[:5] == b"%PDF-"
     assert (report / "table.csv").stat().st_size > 0
     assert sorted(p.name for p in report.iterdir()) == sorted(
-        [f"{n}.{e}" for n in FIGURES for e in ("png", "pdf")] + ["table.csv", "table.json"])
+        [f"{n}.{e}" for n in FIGURES for e in ("png", "pdf")] + ["table.csv", "table.json", *DATA_FILES])
 
 
 def test_table_numbers_are_the_analysis_api_numbers(swept, report):
@@ -89,6 +90,43 @@ def test_table_numbers_are_the_analysis_api_numbers(swept, report):
     pos = [g for g in ens.groups if g.delta > 0]
     gf = fit_gamma([g.delta for g in pos], [g.M_av_max for g in pos], [g.M_av_max_sem for g in pos])
     assert table["gamma"][0]["gamma"] == gf.gamma and table["gamma"][0]["gamma_err"] == gf.gamma_err
+
+
+def test_the_figures_data_are_the_analysis_api_numbers(swept, report):
+    """curves.csv holds each group's n_b, M_av, fragments and largest with their standard
+    errors on the grid; distributions.csv each group's pooled p(m) at its final strain and
+    the lowest delta's at the strains of Figs. 10-11: the analysis API's numbers, to the
+    last digit."""
+    files = [str(swept / r["file"]) for r in read_manifest(swept)["runs"]]
+    ens = Ensemble(grid=201).compute(files)
+    with open(report / "curves.csv", newline="") as fh:
+        curves = list(csv.DictReader(fh))
+    with open(report / "distributions.csv", newline="") as fh:
+        dists = list(csv.DictReader(fh))
+    assert list(curves[0]) == ["delta", *CURVE_COLUMNS]
+    assert list(dists[0]) == ["set", "delta", *DISTRIBUTION_COLUMNS]
+    assert len(curves) == 3 * 201
+    for g in ens.groups:
+        mine = [r for r in curves if float(r["delta"]) == g.delta]
+        for col, want in (("strain", g.strains), ("n_b", g.n_b), ("n_b_sem", g.n_b_sem), ("M_av", g.M_av),
+                          ("M_av_sem", g.M_av_sem), ("fragments", g.fragments_mean),
+                          ("fragments_sem", g.fragments_sem), ("largest", g.largest_mean),
+                          ("largest_sem", g.largest_sem)):
+            np.testing.assert_array_equal([float(r[col]) for r in mine], want, err_msg=col)
+        d = MassDistribution(per_decade=5.0).compute(g.files, float(g.strains[-1]))
+        mine = [r for r in dists if r["set"] == "final" and float(r["delta"]) == g.delta]
+        assert len(mine) == len(d.counts) > 0
+        for col, want in (("m_lo", d.edges[:-1]), ("m_hi", d.edges[1:]), ("m", d.centers), ("count", d.counts),
+                          ("p", d.density), ("p_err", d.density_err), ("x", d.x), ("psi", d.psi),
+                          ("psi_err", d.psi_err)):
+            np.testing.assert_array_equal([float(r[col]) for r in mine], want, err_msg=col)
+        assert {int(r["n_fragments"]) for r in mine} == {d.n_fragments} and {int(r["n_runs"]) for r in mine} == {3}
+    low = ens.groups[0]
+    eps_c = low.eps_c_mean if math.isfinite(low.eps_c_mean) else low.M_av_max_strain
+    past = sorted({float(r["strain"]) for r in dists if r["set"] == "past_eps_c"})
+    want = [s for s in low_delta_strains(eps_c, float(low.strains[-1]))
+            if MassDistribution(per_decade=5.0).compute(low.files, float(s)).n_fragments]
+    np.testing.assert_array_equal(past, sorted(want))
 
 
 def test_low_delta_strains_lie_past_eps_c():

@@ -28,7 +28,15 @@ Figures (each as PNG and PDF)::
     fig12_mass_distribution_high p(m) at ε_f, highest δ, with the cutoff power-law fit
 
 and ``table.csv`` / ``table.json`` (one row per group; the JSON adds units, the γ fit,
-the figure list and notes on any fit that could not be made).
+the figure list and notes on any fit that could not be made). The data behind the
+figures, to plot or fit anew (:data:`DATA_FILES`)::
+
+    curves.csv           per group and grid strain: n_b, M_av, fragments, largest, with
+                         their standard errors (Figs. 7, 9)
+    distributions.csv    per pooled distribution and log bin: the mass range, count,
+                         p(m), Ψ(m/⟨m⟩) with errors; ``set`` = ``final`` for every group at
+                         its final strain (the table's fits, Fig. 12), ``past_eps_c`` for
+                         the strains of Figs. 10–11
 """
 
 from __future__ import annotations
@@ -48,14 +56,23 @@ import numpy as np
 from ..errors import InputFileError, ParameterError
 from ..runfile import check_writable
 
-__all__ = ["make_report", "Report", "sweep_files", "FIGURES", "TABLE_COLUMNS", "DEFAULT_GRID",
-           "DEFAULT_PER_DECADE", "DEFAULT_BOOTSTRAP", "low_delta_strains"]
+__all__ = ["make_report", "Report", "sweep_files", "FIGURES", "TABLE_COLUMNS", "DATA_FILES", "CURVE_COLUMNS",
+           "DISTRIBUTION_COLUMNS", "DEFAULT_GRID", "DEFAULT_PER_DECADE", "DEFAULT_BOOTSTRAP", "low_delta_strains"]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_GRID = 201
 DEFAULT_PER_DECADE = 5.0
 DEFAULT_BOOTSTRAP = 200
+
+#: the data files written beside the figures and the table (module docstring)
+DATA_FILES = ("curves.csv", "distributions.csv")
+#: the columns of curves.csv after the grouping parameters
+CURVE_COLUMNS = ("strain", "n_runs", "n_b", "n_b_sem", "M_av", "M_av_sem", "fragments", "fragments_sem",
+                 "largest", "largest_sem")
+#: the columns of distributions.csv after ``set`` and the grouping parameters
+DISTRIBUTION_COLUMNS = ("strain", "n_runs", "n_fragments", "mean_mass", "bin", "m_lo", "m_hi", "m", "count",
+                        "p", "p_err", "x", "psi", "psi_err")
 
 #: figure names (each written as .png and .pdf)
 FIGURES = ("fig07_broken_fraction", "fig08_onset_strain", "fig09_average_mass",
@@ -132,6 +149,7 @@ class _GroupResult:
     group: Any                               #: EnsembleGroup
     fit_strain: float
     n_fragments: int
+    distribution: Any = None                 #: MassDistribution at fit_strain
     lognormal: Any = None
     cutoff: Any = None
     notes: list[str] = field(default_factory=list)
@@ -189,7 +207,7 @@ class Report:
         for g in self.ensemble.groups:
             eps_f = float(g.strains[-1])
             dist = self.distribution(g.files, eps_f)
-            r = _GroupResult(group=g, fit_strain=eps_f, n_fragments=int(dist.n_fragments))
+            r = _GroupResult(group=g, fit_strain=eps_f, n_fragments=int(dist.n_fragments), distribution=dist)
             label = _label(g.params, self.keys).replace("$", "").replace("\\", "")
             try:
                 r.lognormal = fit_lognormal(dist.masses)
@@ -450,6 +468,38 @@ class Report:
             ax.legend(fontsize="small")
         return fig
 
+    # ----------------------------------------------------------------- data
+    def _group_values(self, g) -> list[Any]:
+        return [g.params.get(k) for k in self.keys]
+
+    def curves(self) -> tuple[list[str], list[list[Any]]]:
+        """curves.csv: (columns, rows), a row per group and grid strain."""
+        self._need()
+        rows = []
+        for r in self.results:
+            g = r.group
+            cols = [g.strains, np.full(len(g.strains), g.n_runs), g.n_b, g.n_b_sem, g.M_av, g.M_av_sem,
+                    g.fragments_mean, g.fragments_sem, g.largest_mean, g.largest_sem]
+            for values in zip(*cols):
+                rows.append(self._group_values(g) + [v.item() if isinstance(v, np.generic) else v for v in values])
+        return [*self.keys, *CURVE_COLUMNS], rows
+
+    def distributions(self) -> tuple[list[str], list[list[Any]]]:
+        """distributions.csv: (columns, rows), a row per pooled distribution and bin."""
+        self._need()
+        rows = []
+        sets = [("final", r.group, r.distribution) for r in self.results]
+        sets += [("past_eps_c", self.low["result"].group, d) for d in self.low["dists"]]
+        for name, g, d in sets:
+            if d is None or not d.n_fragments:
+                continue
+            for b in range(len(d.counts)):
+                rows.append([name, *self._group_values(g), float(d.strain), int(d.n_samples), int(d.n_fragments),
+                             float(d.mean_mass), b, float(d.edges[b]), float(d.edges[b + 1]), float(d.centers[b]),
+                             int(d.counts[b]), float(d.density[b]), float(d.density_err[b]), float(d.x[b]),
+                             float(d.psi[b]), float(d.psi_err[b])])
+        return ["set", *self.keys, *DISTRIBUTION_COLUMNS], rows
+
     # -------------------------------------------------------------- write
     def table_json(self) -> dict[str, Any]:
         """The JSON table: columns, units, rows, the γ fits, notes."""
@@ -476,7 +526,8 @@ class Report:
                 "settings": {"grid": self.grid, "per_decade": self.per_decade, "n_bootstrap": self.n_bootstrap,
                              "include_boundary": self.include_boundary},
                 "n_files": len(self.files), "rows": rows, "gamma": gam,
-                "figures": [f"{n}.{ext}" for n in FIGURES for ext in ("png", "pdf")], "notes": self.notes}
+                "figures": [f"{n}.{ext}" for n in FIGURES for ext in ("png", "pdf")], "data": list(DATA_FILES),
+                "notes": self.notes}
 
     def write(self, out: str | Path) -> list[Path]:
         """Write every figure (PNG, PDF) and the table (CSV, JSON) into folder ``out``."""
@@ -507,11 +558,20 @@ class Report:
         _atomic(out / "table.csv", write_csv)
         _atomic(out / "table.json", write_json)
         written += [out / "table.csv", out / "table.json"]
+        for name, (columns, data) in zip(DATA_FILES, (self.curves(), self.distributions())):
+            def write_data(tmp, columns=columns, data=data):
+                with open(tmp, "w", newline="", encoding="utf-8") as fh:
+                    w = csv.writer(fh)
+                    w.writerow(columns)
+                    for row in data:
+                        w.writerow([repr(v) if isinstance(v, float) else v for v in row])
+            _atomic(out / name, write_data)
+            written.append(out / name)
         for n in self.notes:
             log.warning("%s", n)
-        log.info("report: %d run file%s in %d group%s -> %s (%d figures, table.csv, table.json)",
+        log.info("report: %d run file%s in %d group%s -> %s (%d figures, table.csv, table.json, %s)",
                  len(self.files), "" if len(self.files) == 1 else "s", len(self.results),
-                 "" if len(self.results) == 1 else "s", out, len(figs))
+                 "" if len(self.results) == 1 else "s", out, len(figs), ", ".join(DATA_FILES))
         return written
 
 
