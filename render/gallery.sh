@@ -25,3 +25,5 @@ for d in 0 0.3 0.65 0.8; do
     taichi-shrink render "$RUNS/fig6_$d.h5" --at "$eps_c" --mode fragments --out "$OUT/fig6_delta$d.png"
     echo "delta = $d: eps_c = $eps_c"
 done
+# the fragments of the last one as a movie, made afterwards from its run file
+taichi-shrink render "$RUNS/fig6_0.8.h5" --mode fragments --out "$OUT/fig6_delta0.8_fragments.mp4" -q
