@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 
 import taichi_shrink as ts
-from observers import Interrupt
-from workers import THREADS
 from taichi_shrink.cli import checkpoint_path, main
 from taichi_shrink.runfile import read_run
 from taichi_shrink.simulation import Simulation, simulate
+
+from observers import Interrupt
+from workers import THREADS
 
 LAYER = "L = 8\ndelta = 0.5\nseed = 11\nuntil = 0.03\nstrain-rate = 1.0\n"
 
