@@ -50,7 +50,8 @@ import numpy as np
 from .atomic import atomic_write
 from .errors import InputFileError, OutputPathError, ParameterError
 
-__all__ = ["RunData", "write_run", "read_run", "versions", "check_writable", "check_run_path", "FORMAT", "FORMAT_VERSION"]
+__all__ = ["RunData", "write_run", "read_run", "versions", "package_versions", "check_writable", "check_run_path",
+           "FORMAT", "FORMAT_VERSION"]
 
 FORMAT = "taichi-shrink run"
 FORMAT_VERSION = 1
@@ -63,6 +64,21 @@ def versions() -> dict[str, str]:
     return {"taichi_shrink_version": __version__,
             "taichi_version": ".".join(map(str, ti.__version__)),
             "numpy_version": np.__version__}
+
+
+def package_versions(*packages: str) -> dict[str, str]:
+    """``{name}_version`` of this package and of ``packages`` (distribution names), read
+    from their installed metadata without importing them (derived files, such as the
+    tables of ``analyze`` and ``report``, record what made them)."""
+    from importlib import metadata
+    from . import __version__
+    out = {"taichi_shrink_version": __version__}
+    for name in packages:
+        try:
+            out[f"{name}_version"] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[f"{name}_version"] = "not installed"
+    return out
 
 
 @dataclass

@@ -75,6 +75,10 @@ def test_hdf5_output_readable_by_h5py(runs, tmp_path):
     cmd_analyze(parse([*runs, "--grid", "5", "--out", str(out)]))
     with h5py.File(out, "r") as f:
         assert f.attrs["format"] == "taichi-shrink analysis"
+        import importlib.metadata as md
+        import taichi_shrink
+        assert f.attrs["taichi_shrink_version"] == taichi_shrink.__version__     # what made the table
+        assert f.attrs["scipy_version"] == md.version("scipy") and f.attrs["h5py_version"] == h5py.__version__
         s = f["stats"]
         assert set(REQUIRED) <= set(s)
         assert s["strain"].shape == (10,)

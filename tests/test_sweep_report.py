@@ -67,6 +67,10 @@ def test_table_numbers_are_the_analysis_api_numbers(swept, report):
     table = json.loads((report / "table.json").read_text())
     rows = table["rows"]
     assert table["columns"] == ["delta", *TABLE_COLUMNS]
+    import matplotlib
+    import taichi_shrink
+    assert table["versions"]["taichi_shrink_version"] == taichi_shrink.__version__     # what made it
+    assert table["versions"]["matplotlib_version"] == matplotlib.__version__
     with open(report / "table.csv", newline="") as fh:
         csv_rows = list(csv.DictReader(fh))
     ens = Ensemble(grid=201).compute(files)

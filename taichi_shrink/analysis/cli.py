@@ -16,7 +16,9 @@ values repeated on each of its rows. ``--grid N`` puts N equally spaced strains 
 to each run's own final strain (default N = 101). The HDF5 form holds the same columns
 as datasets of the group ``stats`` (``file`` as UTF-8 strings) and one row per run in
 the group ``runs`` (file, delta, seed, final_strain, eps_k, eps_c, max_M2_over_M1, m0 [g],
-n_polygons, n_beams); it is readable with h5py alone.
+n_polygons, n_beams); it is readable with h5py alone, and its attributes record the
+versions of the software that made it (``taichi_shrink_version``, ``numpy_version``,
+``scipy_version``, ``h5py_version``).
 
 ``taichi_shrink/cli.py`` wires :func:`add_analyze_arguments` and :func:`cmd_analyze` into
 the ``taichi-shrink`` command; errors are raised as
@@ -196,7 +198,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     table, runs = analyze(args.runs, strains=strains, grid=grid, include_boundary=include_boundary,
                           progress=not getattr(args, "quiet", False))
-    p = write_table(args.out, table, runs, attrs={"include_boundary": include_boundary})
+    from ..runfile import package_versions
+    p = write_table(args.out, table, runs, attrs={"include_boundary": include_boundary,
+                                                  **package_versions("numpy", "scipy", "h5py")})
     dt = time.perf_counter() - t0
     log.debug("analysed %d runs in %.3f s", len(args.runs), dt)
     print(f"wrote {p}: {len(table['strain'])} rows, {len(args.runs)} run{'s' if len(args.runs) != 1 else ''}"

@@ -28,7 +28,8 @@ Figures (each as PNG and PDF)::
     fig12_mass_distribution_high p(m) at ε_f, highest δ, with the cutoff power-law fit
 
 and ``table.csv`` / ``table.json`` (one row per group; the JSON adds units, the γ fit,
-the figure list and notes on any fit that could not be made). The data behind the
+the figure list, notes on any fit that could not be made, and the versions of the
+software that made it). The data behind the
 figures, to plot or fit anew (:data:`DATA_FILES`)::
 
     curves.csv           per group and grid strain: n_b, M_av, fragments, largest, with
@@ -54,7 +55,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..errors import InputFileError, ParameterError
-from ..runfile import check_writable
+from ..runfile import check_writable, package_versions
 
 __all__ = ["make_report", "Report", "sweep_files", "FIGURES", "TABLE_COLUMNS", "DATA_FILES", "CURVE_COLUMNS",
            "DISTRIBUTION_COLUMNS", "DEFAULT_GRID", "DEFAULT_PER_DECADE", "DEFAULT_BOOTSTRAP", "low_delta_strains"]
@@ -525,6 +526,7 @@ class Report:
                     "gamma": "max M_av = A delta^-gamma over delta > 0, least squares in log-log"},
                 "settings": {"grid": self.grid, "per_decade": self.per_decade, "n_bootstrap": self.n_bootstrap,
                              "include_boundary": self.include_boundary},
+                "versions": package_versions("numpy", "scipy", "matplotlib", "powerlaw"),
                 "n_files": len(self.files), "rows": rows, "gamma": gam,
                 "figures": [f"{n}.{ext}" for n in FIGURES for ext in ("png", "pdf")], "data": list(DATA_FILES),
                 "notes": self.notes}
