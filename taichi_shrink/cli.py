@@ -182,16 +182,13 @@ def _check_checkpoint(args, params: Params, out: Path) -> Path | None:
     if not (math.isfinite(every) and 0 < every < params.until):
         raise ParameterError(f"option '--checkpoint-every' = {every!r} is out of range; allowed: a strain "
                              f"interval, 0 < checkpoint_every < until = {params.until:g}")
-    if path.exists():
+    if path.exists():                  # beside the run file, whose folder check_run_path tried
         from .simulation import Simulation
         strain = Simulation.checkpoint_strain(path)
         if args.movie:
             raise ParameterError(f"option '--movie': the run would resume from its checkpoint {str(path)!r} at "
                                  f"strain {strain:.6g}, and a movie cannot go on from there (its earlier frames "
                                  f"are not kept); resume without --movie, or remove the checkpoint to start afresh")
-    else:
-        from .runfile import check_writable
-        check_writable(path, "checkpoint")
     return path
 
 

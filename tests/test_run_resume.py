@@ -5,12 +5,6 @@ passed) stops with a message that says so."""
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
-import time
-
 import imageio.v2 as iio2
 import numpy as np
 import pytest
@@ -20,7 +14,8 @@ from taichi_shrink.cli import checkpoint_path, main
 from taichi_shrink.runfile import read_run
 from taichi_shrink.simulation import Simulation, simulate
 
-from observers import Interrupt
+from observers import Interrupt, WantsOnce
+from processes import terminate_when
 from workers import THREADS
 
 LAYER = "L = 8\ndelta = 0.5\nseed = 11\nuntil = 0.03\nstrain-rate = 1.0\n"
@@ -115,22 +110,6 @@ def test_checkpoint_left_behind_unreadable_or_of_other_parameters(ti_f64, tmp_pa
     assert ckpt.exists() and not out.exists()
 
 
-class _Wants:
-    """An observer of a resumed run without a ``resume`` method."""
-
-    def __init__(self, at):
-        self.at = at
-
-    def next_strain(self):
-        return self.at
-
-    def update(self, state):
-        self.at = float("inf")
-
-    def close(self):
-        pass
-
-
 def test_what_cannot_go_on_from_a_checkpoint_says_so(ti_f64, tmp_path):
     from taichi_shrink.viz.movie import LiveOutput
     p = ts.Params(L=8, until=0.004, seed=3, strain_rate=1.0)
@@ -141,7 +120,7 @@ def test_what_cannot_go_on_from_a_checkpoint_says_so(ti_f64, tmp_path):
     assert 0.002 <= at < 0.0025
     # an observer that wants a strain the run has passed
     with pytest.raises(ts.ParameterError, match="has passed"):
-        simulate(p, checkpoint=ckpt, resume=True, observers=[_Wants(0.001)])
+        simulate(p, checkpoint=ckpt, resume=True, observers=[WantsOnce(0.001)])
     # a movie
     sim = Simulation(p)
     live = LiveOutput(sim.lattices[0], sim.specs[0].eps_th, movie=tmp_path / "m.mp4", until=p.until)
@@ -149,7 +128,7 @@ def test_what_cannot_go_on_from_a_checkpoint_says_so(ti_f64, tmp_path):
         sim.run(checkpoint=ckpt, resume=True, observers=[live])
     assert not (tmp_path / "m.mp4").exists()
     # one that wants only later strains goes on, and the run ends as the uninterrupted one
-    later = _Wants(0.003)
+    later = WantsOnce(0.003)
     res = simulate(p, checkpoint=ckpt, resume=True, observers=[later])
     assert later.at == float("inf") and not ckpt.exists()
     np.testing.assert_array_equal(res.broken_at, simulate(p).broken_at)
@@ -163,20 +142,8 @@ def test_sigterm_ends_a_run_as_ctrl_c_does(ti_f64, tmp_path, capsys):
     ckpt = checkpoint_path(out)
     argv = ["run", "--L", "20", "--delta", "0.5", "--seed", "11", "--until", "0.05",
             "--checkpoint-every", "0.002", "--out", str(out), "-q"]
-    env = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0"}
-    proc = subprocess.Popen([sys.executable, "-m", "taichi_shrink", *argv, "--threads", "1", "--movie", str(movie)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    try:
-        while not ckpt.exists():
-            assert proc.poll() is None, f"the run ended before it was stopped: {proc.stderr.read()}"
-            assert time.monotonic() - t0 < 120, "no checkpoint in 120 s"
-            time.sleep(0.01)
-        proc.send_signal(signal.SIGTERM)
-        err = proc.communicate(timeout=60)[1]
-    finally:
-        proc.kill()
-    assert proc.returncode == 143, err
+    status, err = terminate_when([*argv, "--threads", "1", "--movie", movie], ckpt.exists, "a checkpoint")
+    assert status == 143, err
     last = err.strip().splitlines()[-1]
     assert last == (f"taichi-shrink: terminated; no run file was written for the unfinished run; its state at "
                     f"the last checkpoint is kept in {ckpt}: repeat the command to resume from it"), err

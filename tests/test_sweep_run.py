@@ -29,6 +29,8 @@ from taichi_shrink.runfile import read_run
 from taichi_shrink.sweep import MANIFEST, read_manifest
 from taichi_shrink.sweep.runner import CLAIMS, CHECKPOINTS
 
+from processes import terminate_when
+
 DEFINITION = ["--L", "6", "--delta", "0,0.5,1", "--samples", "3", "--until", "0.03", "--strain-rate", "2"]
 NAMES = [f"delta={d}_s{s:03d}.h5" for d in ("0.000", "0.500", "1.000") for s in range(3)]
 ENV = {**os.environ, "ENABLE_TAICHI_HEADER_PRINT": "0"}
@@ -199,19 +201,9 @@ def test_sigterm_ends_a_sweep_as_ctrl_c_does_and_it_resumes(reference, tmp_path,
     same command again gives every run once, the reference's."""
     d = tmp_path / "sweep"
     opts = ["--workers", "1", "--batch", "1"]
-    cmd = [sys.executable, "-m", "taichi_shrink", "sweep", *DEFINITION, *opts, "--out", str(d), "-q"]
-    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    try:
-        while len(list(d.glob("*.h5"))) < 2:
-            assert proc.poll() is None, f"the sweep ended early: {proc.stderr.read()}"
-            assert time.monotonic() - t0 < 120, "the sweep wrote no files in 120 s"
-            time.sleep(0.01)
-        proc.send_signal(signal.SIGTERM)
-        err = proc.communicate(timeout=60)[1]
-    finally:
-        proc.kill()
-    assert proc.returncode == 143, err
+    status, err = terminate_when(["sweep", *DEFINITION, *opts, "--out", d, "-q"],
+                                 lambda: len(list(d.glob("*.h5"))) >= 2, "two run files")
+    assert status == 143, err
     assert err.strip().splitlines()[-1] == "taichi-shrink: terminated; the finished runs are kept; repeat the " \
                                            "command to resume (runs in flight are lost)", err
     assert "Traceback" not in err

@@ -103,19 +103,15 @@ def analyze(runs: Sequence[str | os.PathLike], *, strains: Sequence[float] | Non
             ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """The table of ``taichi-shrink analyze`` as columns: (rows, per-run summary);
     ``progress``: a progress bar on stderr over the run files (where there are several)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from ..progress import counting
     if strains is None and grid is None:
         grid = DEFAULT_GRID
     rows: dict[str, list] = {c: [] for c in COLUMNS}
     per_run: dict[str, list] = {c: [] for c in _RUN_COLUMNS}
-    bar = Progress(TextColumn("[bold]run files[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                   disable=not (progress and len(runs) > 1), console=Console(stderr=True))
-    with bar:
-        task = bar.add_task("runs", total=len(runs))
+    with counting("run files", len(runs), progress and len(runs) > 1) as done:
         for path in runs:
             _analyze_one(path, strains, grid, include_boundary, rows, per_run)
-            bar.advance(task)
+            done()
     table = {c: np.concatenate(v) for c, v in rows.items()}
     for c in _INT_COLUMNS:
         table[c] = table[c].astype(np.int64)

@@ -214,17 +214,13 @@ class Ensemble:
     def compute(self, runs: Iterable[RunLike], progress: bool = False) -> "Ensemble":
         """Read every run, group, and evaluate; returns self. ``progress``: a progress bar
         on stderr while the runs are read (where there are several)."""
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+        from ..progress import counting
         runs = list(runs)
         hist = []
-        bar = Progress(TextColumn("[bold]run files[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                       disable=not (progress and len(runs) > 1), console=Console(stderr=True))
-        with bar:
-            task = bar.add_task("runs", total=len(runs))
+        with counting("run files", len(runs), progress and len(runs) > 1) as done:
             for r in runs:
                 hist.append(FragmentHistory(self.include_boundary).compute(r))
-                bar.advance(task)
+                done()
         if not hist:
             raise ParameterError("an ensemble needs at least one run file; got none")
         params = [h.network.params for h in hist]

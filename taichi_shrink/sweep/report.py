@@ -544,37 +544,32 @@ class Report:
                 p = out / f"{name}.{ext}"
                 _atomic(p, lambda tmp, fig=fig, ext=ext: fig.savefig(tmp, format=ext, dpi=150, bbox_inches="tight"))
                 written.append(p)
-        rows = table["rows"]
-
-        def write_csv(tmp):
-            with open(tmp, "w", newline="", encoding="utf-8") as fh:
-                w = csv.writer(fh)
-                w.writerow(table["columns"])
-                for row in rows:
-                    w.writerow([repr(v) if isinstance(v, float) else v for v in row.values()])
-
         def write_json(tmp):
             with open(tmp, "w", encoding="utf-8") as fh:
                 json.dump(_nan_to_none(table), fh, indent=1, allow_nan=False)
                 fh.write("\n")
-        _atomic(out / "table.csv", write_csv)
-        _atomic(out / "table.json", write_json)
-        written += [out / "table.csv", out / "table.json"]
-        for name, (columns, data) in zip(DATA_FILES, (self.curves(), self.distributions())):
-            def write_data(tmp, columns=columns, data=data):
-                with open(tmp, "w", newline="", encoding="utf-8") as fh:
-                    w = csv.writer(fh)
-                    w.writerow(columns)
-                    for row in data:
-                        w.writerow([repr(v) if isinstance(v, float) else v for v in row])
-            _atomic(out / name, write_data)
+        csvs = {"table.csv": (table["columns"], [list(row.values()) for row in table["rows"]]),
+                **dict(zip(DATA_FILES, (self.curves(), self.distributions())))}
+        for name, (columns, data) in csvs.items():
+            _atomic(out / name, lambda tmp, columns=columns, data=data: _write_csv(tmp, columns, data))
             written.append(out / name)
+        _atomic(out / "table.json", write_json)
+        written.append(out / "table.json")
         for n in self.notes:
             log.warning("%s", n)
         log.info("report: %d run file%s in %d group%s -> %s (%d figures, table.csv, table.json, %s)",
                  len(self.files), "" if len(self.files) == 1 else "s", len(self.results),
                  "" if len(self.results) == 1 else "s", out, len(figs), ", ".join(DATA_FILES))
         return written
+
+
+def _write_csv(path, columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
+    """A CSV of ``columns`` and ``rows``, floats by repr (they read back to the same value)."""
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(columns)
+        for row in rows:
+            w.writerow([repr(v) if isinstance(v, float) else v for v in row])
 
 
 def _log_axes(ax) -> None:

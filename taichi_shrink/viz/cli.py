@@ -116,8 +116,33 @@ def lattice_from_run(run: RunData) -> Lattice:
         beam_edge=edge)
 
 
-def _snapshot_index(run: RunData, at: float) -> int:
+def _stored_strains(run: RunData) -> np.ndarray:
+    """The strains of the states ``run`` stores for mode ``strain`` (none: empty);
+    InputFileError where the file lacks a dataset that mode needs."""
+    name = run.path or "run file"
+    if "eps_th" not in run.beams:
+        raise InputFileError(f"run file {name!r} has no dataset beams/eps_th (needed by mode 'strain')")
     strains = np.asarray(run.snapshots.get("strain", np.zeros(0)), dtype=np.float64).reshape(-1)
+    if strains.size:
+        for key in ("displacement", "rotation", "beam_strain"):
+            if key not in run.snapshots:
+                raise InputFileError(f"run file {name!r} has no dataset snapshots/{key}")
+    return strains
+
+
+def _stored_state(run: RunData, k: int, broken_at: np.ndarray) -> tuple[float, np.ndarray, dict[str, np.ndarray]]:
+    """Stored state k of ``run``: its strain, the beams broken there (``broken_at`` <= it,
+    NaN for intact beams taken as inf, or a NaN beam strain) and the arrays that
+    :meth:`FrameRenderer.render` draws mode ``strain`` from."""
+    snap = run.snapshots
+    eps = float(np.asarray(snap["strain"]).reshape(-1)[k])
+    state = dict(displacement=snap["displacement"][k], rotation=snap["rotation"][k],
+                 beam_strain=snap["beam_strain"][k])
+    return eps, (broken_at <= eps) | np.isnan(state["beam_strain"]), state
+
+
+def _snapshot_index(run: RunData, at: float, strains: np.ndarray) -> int:
+    """The stored state (of ``strains``, :func:`_stored_strains`) that is the state at ``at``."""
     name = run.path or "run file"
     if strains.size == 0:
         raise ParameterError(f"parameter 'at' = {at:g}: mode 'strain' needs the state at that strain, "
@@ -130,11 +155,7 @@ def _snapshot_index(run: RunData, at: float) -> int:
         listed = ", ".join(f"{s:.10g}" for s in strains)
         raise ParameterError(f"parameter 'at' = {at:g}: run file {name!r} stores the state that mode "
                              f"'strain' needs only at strains {listed}; choose one of them")
-    k = int(np.flatnonzero(ok)[np.argmin(d[ok])])
-    for key in ("displacement", "rotation", "beam_strain"):
-        if key not in run.snapshots:
-            raise InputFileError(f"run file {name!r} has no dataset snapshots/{key}")
-    return k
+    return int(np.flatnonzero(ok)[np.argmin(d[ok])])
 
 
 def cmd_render(args: argparse.Namespace) -> int:
@@ -170,19 +191,11 @@ def cmd_render(args: argparse.Namespace) -> int:
     if final is not None and at > final + SNAPSHOT_TOLERANCE:
         raise ParameterError(f"parameter 'at' = {at:g} is beyond the final strain {final:g} of run file "
                              f"{run.path!r}; allowed: 0 <= at <= {final:g}")
-    broken_at = np.asarray(run.broken_at, dtype=np.float64)
-    broken = np.nan_to_num(broken_at, nan=np.inf) <= at
+    broken_at = np.nan_to_num(np.asarray(run.broken_at, dtype=np.float64), nan=np.inf)
+    broken = broken_at <= at
     kw: dict = {}
-    if mode == "strain":
-        if "eps_th" not in run.beams:
-            raise InputFileError(f"run file {run.path!r} has no dataset beams/eps_th (needed by mode 'strain')")
-        k = _snapshot_index(run, at)
-        snap = run.snapshots
-        at = float(np.asarray(snap["strain"]).reshape(-1)[k])   # the stored state's own strain
-        broken = np.nan_to_num(broken_at, nan=np.inf) <= at
-        kw = dict(displacement=snap["displacement"][k], rotation=snap["rotation"][k],
-                  beam_strain=snap["beam_strain"][k])
-        broken = broken | np.isnan(kw["beam_strain"])
+    if mode == "strain":                 # drawn at the stored state's own strain
+        at, broken, kw = _stored_state(run, _snapshot_index(run, at, _stored_strains(run)), broken_at)
     eps_th = run.beams.get("eps_th", run.params.get("eps_th", 1.0))
     if current() is None:
         init(arch=getattr(args, "arch", None) or "cpu", threads=getattr(args, "threads", None) or 0)
@@ -201,9 +214,7 @@ def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
     run's final strain, each drawn from ``broken_at`` on the layer at rest; in mode
     ``strain``, a frame at each state the run file stores, in the order of their strains.
     Streamed into the movie; interrupted, it leaves no movie (nor a temporary file)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
+    from ..progress import counting
     from ..runfile import read_run
     from ..runtime import current, init
     from .frames import FrameRenderer, check_width
@@ -225,16 +236,12 @@ def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
     check_width(args.width, lattice.L)
     broken_at = np.nan_to_num(np.asarray(run.broken_at, dtype=np.float64), nan=np.inf)
     if mode == "strain":
-        snap = run.snapshots
-        strains = np.asarray(snap.get("strain", np.zeros(0)), dtype=np.float64).reshape(-1)
+        strains = _stored_strains(run)
         if strains.size == 0:
             raise ParameterError(f"parameter 'mode' = 'strain': a strain frame needs the layer's state, and run "
                                  f"file {run.path!r} stores none; store states while the run goes (run "
                                  f"--snapshot-at E1,E2,...) or make the movie then (run --movie), or choose "
                                  f"cracks, fragments or lattice")
-        for key in ("displacement", "rotation", "beam_strain"):
-            if key not in snap:
-                raise InputFileError(f"run file {run.path!r} has no dataset snapshots/{key}")
         order = np.argsort(strains, kind="stable")
     else:
         final = float(run.final_strain)
@@ -246,22 +253,18 @@ def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
         init(arch="cpu", threads=0)
     renderer = FrameRenderer(lattice, run.beams.get("eps_th", run.params.get("eps_th", 1.0)), args.width)
     planes = np.empty(yuv420p_size(renderer.height, renderer.width), dtype=np.uint8)
-    progress = Progress(TextColumn("[bold]frames[/]"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                        disable=bool(getattr(args, "quiet", False)), console=Console(stderr=True))
     try:
-        with progress:
-            task = progress.add_task("frames", total=len(strains))
+        with counting("frames", len(strains), not getattr(args, "quiet", False)) as done:
             for k in order:
-                eps = float(strains[k])
-                state = {}
-                if mode == "strain":             # the stored state, broken where its beam strain is NaN
-                    state = dict(displacement=snap["displacement"][k], rotation=snap["rotation"][k],
-                                 beam_strain=snap["beam_strain"][k])
-                broken = (broken_at <= eps) | (np.isnan(state["beam_strain"]) if state else False)
+                if mode == "strain":
+                    eps, broken, state = _stored_state(run, k, broken_at)
+                else:
+                    eps, state = float(strains[k]), {}
+                    broken = broken_at <= eps
                 frame = renderer.render(mode, broken=broken, strain=eps, yuv=planes, **state)
                 writer.append(frame, planes)
                 planes = np.empty_like(planes)          # the writer keeps the planes it was given
-                progress.advance(task)
+                done()
         writer.close()
     except BaseException:
         writer.abort()
