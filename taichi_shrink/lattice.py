@@ -225,6 +225,10 @@ def _sum_columns(a: np.ndarray) -> np.ndarray:
     return out
 
 
+#: two vertices of a cell nearer than this are one vertex (scipy gives cocircular seeds'
+#: Voronoi vertex several times, e.g. at a = 0) [l]: MODEL §2's 1e-9 l
+REPEATED_VERTEX_TOL = 1e-9
+
 #: polygons with fewer vertices are handled in rows of this width (numpy sums them in
 #: order); the rare larger ones polygon by polygon
 _ROW = 8
@@ -233,10 +237,13 @@ _ROW = 8
 def voronoi_lattice(seeds: np.ndarray, L: int, edge_tol: float = 1e-9) -> Lattice:
     """Voronoi tessellation of ``seeds`` clipped exactly to [0, L]^2, with its beams.
 
-    Each cell's vertices are scipy's, with repeated ones (within ``edge_tol``, from
-    cocircular seeds) dropped, ordered counter-clockwise; its area, centroid and polar
-    second moment are :func:`polygon_geometry`'s, computed for all cells at once (the same
-    numbers, bit for bit: tests/test_mechanics.py).
+    Each cell's vertices are scipy's, with repeated ones (within
+    :data:`REPEATED_VERTEX_TOL`, or ``edge_tol`` if smaller; from cocircular seeds) dropped,
+    ordered counter-clockwise; its area, centroid and polar second moment are
+    :func:`polygon_geometry`'s, computed for all cells at once (the same numbers, bit for
+    bit: tests/test_mechanics.py). A shared edge of length ``edge_tol`` [l] or less carries
+    no beam but stays an edge of both cells, so that the cells tile the square whatever
+    ``edge_tol`` is.
     """
     seeds = np.asarray(seeds, dtype=float)
     n = len(seeds)
@@ -262,19 +269,22 @@ def voronoi_lattice(seeds: np.ndarray, L: int, edge_tol: float = 1e-9) -> Lattic
         raise ParameterError(f"Voronoi cell of seed {int(np.argmax(bad))} is unbounded or degenerate; "
                              f"check the seeds")
     pv = vv[index]
-    # drop repeated vertices (cocircular seeds, e.g. a = 0): a vertex as close as edge_tol
-    # to the one before it, then a last vertex as close to the first
+    # drop repeated vertices (cocircular seeds, e.g. a = 0): a vertex as close as
+    # REPEATED_VERTEX_TOL (or edge_tol, if smaller) to the one before it, then a last vertex
+    # as close to the first. Not edge_tol itself: a larger edge_tol only takes beams away,
+    # and dropping a vertex of one cell but not of its neighbour would open the tiling
+    merge = min(edge_tol, REPEATED_VERTEX_TOL)
     first = np.zeros(len(pv), dtype=bool)
     first[start] = True
     step = pv - np.roll(pv, 1, axis=0)
-    keep = first | ~(np.hypot(step[:, 0], step[:, 1]) <= edge_tol)
+    keep = first | ~(np.hypot(step[:, 0], step[:, 1]) <= merge)
     owner = np.repeat(np.arange(n), count)
     pv, owner = pv[keep], owner[keep]
     count = np.bincount(owner, minlength=n)
     start = np.cumsum(count) - count
     last = start + count - 1
     gap = pv[start] - pv[last]
-    drop = (count > 3) & (np.hypot(gap[:, 0], gap[:, 1]) <= edge_tol)
+    drop = (count > 3) & (np.hypot(gap[:, 0], gap[:, 1]) <= merge)
     keep = np.ones(len(pv), dtype=bool)
     keep[last[drop]] = False
     pv = pv[keep]

@@ -51,7 +51,7 @@ class Params:
     seeds: str | None = field(default=None, metadata=_meta(
         "file of N x 2 Voronoi seeds (.npy, .csv, .txt) instead of the random lattice"))
     edge_tol: float = field(default=1e-9, metadata=_meta(
-        "Voronoi edges shorter than this are not edges (MODEL §2 choice)", "l", lo=0.0))
+        "shared Voronoi edges this long or shorter carry no beam (MODEL §2 choice)", "l", lo=0.0))
     # --- material (MODEL §2, §3, Table I) ---
     rho: float = field(default=5.0, metadata=_meta("density", "g/cm^3", lo=0.0, lo_open=True))
     E: float = field(default=1e9, metadata=_meta("Young modulus of the beams", "dyn/cm^2", lo=0.0, lo_open=True))
