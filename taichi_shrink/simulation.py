@@ -176,8 +176,9 @@ class Simulation:
                                  "integrator, switches or team threads); build a new one (engine=None)")
         w = self.model.omega_max() * p0.dt
         if w > 0.5:
-            log.warning("omega_max * dt = %.2f exceeds 0.5 (bound); the integration may be unstable: "
-                        "reduce dt (now %g s)", w, p0.dt)
+            log.warning("omega_max * dt = %.2f exceeds 0.5 (omega_max: an upper bound of the highest "
+                        "frequency, 1.6-1.8 times it; the Gear integrator needs <~ 0.3 of the highest "
+                        "frequency itself); the integration may be unstable: reduce dt (now %g s)", w, p0.dt)
         if p0.elastic_speedup > 1 and len(plist) > 1 and p0.protocol == "rate":
             log.warning("elastic_speedup = %g in a batch of %d: the fast-forward ends for all samples at "
                         "once, so each sample's result differs (within the quasi-static tolerance) from "
@@ -215,8 +216,8 @@ class Simulation:
             raise NumericalInstabilityError(
                 f"numerical instability at strain {self.strain:.6g} (step {self.n}) in the sample with "
                 f"seed={p.seed}, delta={p.delta:g}: {what}. Likely cause: the time step dt = {p.dt:g} s is "
-                f"too large (omega_max*dt <= {self.model.omega_max() * p.dt:.2f}; the Gear integrator needs "
-                f"<~ 0.3) or the damping is off (zeta = {p.zeta:g}, gamma*dt = {gamma * p.dt:.2g}). "
+                f"too large (omega_max*dt = {self.model.omega_max() * p.dt:.2f}, an upper bound; the Gear "
+                f"integrator needs <~ 0.3 of the highest frequency, i.e. omega_max*dt <~ 0.5) or the damping is off (zeta = {p.zeta:g}, gamma*dt = {gamma * p.dt:.2g}). "
                 f"Reduce dt or check zeta; no run file was written.")
 
     def _close_observers(self, failed: bool = False) -> None:

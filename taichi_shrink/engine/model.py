@@ -86,7 +86,10 @@ class Model:
 
     def omega_max(self) -> float:
         """Upper bound of the highest angular frequency [rad/s] (Gershgorin on the
-        diagonal-scaled stiffness): the time step should satisfy omega_max dt <~ 0.3."""
+        diagonal-scaled stiffness), 1.6-1.8 times the stiffest mode's frequency omega on
+        random lattices (tests/test_gear_corrector.py). The Gear integrator needs omega dt
+        <~ 0.3 (its undamped step is unstable above ~0.31), so the time step should satisfy
+        omega_max dt <~ 0.5 (:class:`~taichi_shrink.simulation.Simulation` warns above)."""
         kt = np.zeros(self.n_polygons)
         kr = np.zeros(self.n_polygons)
         for idx in (self.beam_i, self.beam_j):
