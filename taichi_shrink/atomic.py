@@ -10,7 +10,22 @@ from typing import Iterator
 
 from .errors import OutputPathError
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "why_not_a_folder"]
+
+
+def why_not_a_folder(folder: str | Path) -> str | None:
+    """Why ``folder`` cannot be made, where the nearest existing path at or above it is not
+    a folder: ``"'f' is a file, not a folder"`` for the ``f`` of ``f/r.h5``; else None. A
+    file there makes creating the folder fail with "File exists" or "Not a directory",
+    which says nothing of which name is wrong."""
+    p = Path(folder) if str(folder) else Path(".")
+    while not os.path.lexists(p):
+        if p == p.parent:
+            return None
+        p = p.parent
+    if p.is_dir():
+        return None
+    return f"{str(p)!r} is a file, not a folder" if p.is_file() else f"{str(p)!r} is not a folder"
 
 
 @contextmanager
@@ -24,7 +39,8 @@ def atomic_write(path: str | Path, *, hidden: bool = False) -> Iterator[str]:
     try:
         fd, tmp = tempfile.mkstemp(prefix=("." if hidden else "") + p.name + ".", suffix=".tmp", dir=p.parent)
     except OSError as exc:
-        raise OutputPathError(f"output file {str(p)!r} cannot be written: {exc.strerror or exc}") from None
+        why = why_not_a_folder(p.parent) or exc.strerror or exc
+        raise OutputPathError(f"output file {str(p)!r} cannot be written: {why}") from None
     os.close(fd)
     try:
         yield tmp

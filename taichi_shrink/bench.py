@@ -67,6 +67,7 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
     """Time the full step; returns a dict with ``beam_steps_per_s``, ``steps_per_s`` etc."""
     import taichi as ti
 
+    from .lattice import check_memory
     from .params import Params
     from .runtime import init
     from .engine.latency import round_trip_ns
@@ -77,6 +78,9 @@ def run_bench(L: int = 80, batch: int = 1, threads: int = 0, steps: int = 2000, 
             raise ParameterError(f"option '--{name}' = {v} is out of range; allowed: {name} >= {lo}")
     if not 0 <= strain_ratio <= 2:
         raise ParameterError(f"option '--strain-ratio' = {strain_ratio} is out of range; allowed: 0 <= ratio <= 2")
+    # L and batch against the machine's memory, as run and sweep check them, before the
+    # batch's parameters and layers are made
+    check_memory(L, batch)
     init(arch, threads, precision)
     params = [Params(L=L, seed=s, precision=precision, arch=arch) for s in range(batch)]
     sim = Simulation(params, serial=None if mode == "auto" else mode == "serial")
@@ -153,6 +157,9 @@ def describe_machine(info: dict) -> str:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.json is not None and not str(args.json):
+        raise ParameterError("option '--json' = '' is empty: give the JSON file to write, --json FILE, or leave "
+                             "it out")
     if args.json:
         check_writable(args.json, "JSON file")            # before the minutes of timing
     res = run_bench(args.L, args.batch, args.threads, args.steps, args.warmup, args.precision,

@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 from . import __version__
-from .errors import ParameterError, TaichiShrinkError, Terminated
-from .params import PARAM_DOCS, Params, load_params, read_toml
+from .errors import OutputPathError, ParameterError, TaichiShrinkError, Terminated
+from .params import PARAM_DOCS, Params, build_params, config_sources, read_toml
 
 log = logging.getLogger("taichi_shrink")
 
@@ -105,11 +105,14 @@ def params_from_args(args: argparse.Namespace, outputs: Sequence[str] = ()) -> P
                 value = _config_output(config, key, values.pop(key))
                 if getattr(args, key, None) in (None, []):
                     setattr(args, key, value)
-    values.update({k: getattr(args, k) for k in fields if getattr(args, k, None) is not None})
+    from_file = set(values)
+    given = {k: getattr(args, k) for k in fields if getattr(args, k, None) is not None}
+    values.update(given)
     for key, default in OUTPUT_DEFAULTS.items():
         if hasattr(args, key) and getattr(args, key) is None:
             setattr(args, key, default)
-    return load_params(None, **values)
+    # a refused value of the file is named with the file
+    return build_params(values, config_sources(config, from_file - given.keys()) if config is not None else {})
 
 
 def add_output_arguments(parser: argparse.ArgumentParser) -> None:
@@ -147,12 +150,16 @@ def _check_picture_options(args, params: Params) -> None:
     value stops the command instead of going unused; one left without what it needs to
     change anything (``--fps`` without ``--movie``) is warned about."""
     from .viz.frames import check_mode, check_width
-    from .viz.movie import check_fps, check_frame_every
+    from .viz.movie import MOVIE_SUFFIXES, check_fps, check_frame_every
     check_mode(args.mode)
     check_width(args.width, params.L)
     check_fps(args.fps)
     if args.frame_every is not None:
         check_frame_every(args.frame_every)
+    if args.movie and Path(args.movie).suffix.lower() not in MOVIE_SUFFIXES:
+        # as the movie writer says it, but before any folder is made
+        raise ParameterError(f"movie file {str(args.movie)!r}: the name must end in {' or '.join(MOVIE_SUFFIXES)} "
+                             f"(an H.264 MP4 is written)")
 
     def option(key: str) -> str:
         return "--" + key.replace("_", "-")
@@ -193,16 +200,18 @@ def _check_checkpoint(args, params: Params, out: Path) -> Path | None:
 
 
 def _run_one(params: Params, out: Path, args, *, progress: bool = True):
-    from .runfile import check_run_path
+    from .runfile import check_run_name, check_run_path
     from .runtime import init
     from .simulation import Simulation
-    check_run_path(out)
+    # the names and options first, then the paths (whose checks make the missing folders)
+    check_run_name(out)
     _check_picture_options(args, params)
-    checkpoint = _check_checkpoint(args, params, out)
     snaps = sorted(args.snapshot_at)
     for x in snaps:
         if not (0 <= x <= params.until):
             raise ParameterError(f"option '--snapshot-at' = {x:g} is beyond the run; allowed: 0 <= strain <= until = {params.until:g}")
+    check_run_path(out)
+    checkpoint = _check_checkpoint(args, params, out)
     init(params.arch, params.threads, params.precision)
     sim = Simulation(params)
     observers = []
@@ -255,14 +264,46 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.out is None:
         raise ParameterError("option '--out' is missing: give the run file to write, --out RUN.h5 "
                              "(or out = \"RUN.h5\" in the config file)")
+    if not str(args.out):                  # Path("") is ".", a name the user never gave
+        raise ParameterError("option '--out' = '' is empty: give the run file to write, --out RUN.h5 "
+                             "(or out = \"RUN.h5\" in the config file)")
     result, sim, wall = _run_one(params, Path(args.out), args, progress=not args.quiet)
     print(_summary(result, sim, wall))
     return 0
 
 
+def _check_out_dir(value: str | None) -> Path:
+    """``demo``'s output folder: ``--out-dir`` (default ./demo-output), checked for a name
+    that cannot be a folder (empty, or a file there or above it) before anything is made."""
+    from .atomic import why_not_a_folder
+    if value is None:
+        return DEMO_DIR
+    if not str(value):
+        raise ParameterError("option '--out-dir' = '' is empty: give the folder to write into (made if "
+                             f"missing), or leave it out for ./{DEMO_DIR}")
+    out_dir = Path(value)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputPathError(f"option '--out-dir' = {str(value)!r} is a file, not a folder; give a folder "
+                              f"(made if missing), or leave it out for ./{DEMO_DIR}")
+    blocked = why_not_a_folder(out_dir)
+    if blocked is not None:
+        raise OutputPathError(f"option '--out-dir' = {str(value)!r} cannot be made: {blocked}")
+    return out_dir
+
+
+def _made_folders(folder: Path) -> list[Path]:
+    """The folders of ``folder`` (itself first, then its parents) that do not exist yet."""
+    missing = []
+    for p in (folder, *folder.parents):
+        if p.exists() or p == p.parent:
+            break
+        missing.append(p)
+    return missing
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     params = params_from_args(args, (*OUTPUT_DEFAULTS, "out_dir"))
-    out_dir = Path(args.out_dir or DEMO_DIR)
+    out_dir = _check_out_dir(args.out_dir)
     if not args.movie:
         args.movie = str(out_dir / "demo.mp4")
     if not args.snapshot_at:
@@ -270,7 +311,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
         args.snapshot_at = [round(u * f, 6) for f in (0.5, 0.6, 0.7, 0.8, 1.0)]
     if not args.snapshot_dir:
         args.snapshot_dir = str(out_dir)
-    result, sim, wall = _run_one(params, out_dir / "demo.h5", args, progress=not args.quiet)
+    new = _made_folders(out_dir)
+    try:
+        result, sim, wall = _run_one(params, out_dir / "demo.h5", args, progress=not args.quiet)
+    except BaseException:
+        for d in new:           # an error before anything was written leaves no empty folder
+            try:
+                d.rmdir()
+            except FileNotFoundError:       # not made (the error came first)
+                continue
+            except OSError:                 # it holds what was written (a movie's frames)
+                break
+        raise
     print(_summary(result, sim, wall))
     print(f"movie           {args.movie}")
     print(f"stills          {args.snapshot_dir}/")

@@ -15,6 +15,11 @@ class InputFileError(TaichiShrinkError):
     """An input file (seeds, config, run file) is missing, unreadable or malformed."""
 
 
+class NewerFormatError(InputFileError):
+    """A run file of a format version newer than this package reads: made by a newer
+    taichi-shrink. Never overwritten (a sweep stops instead of redoing it)."""
+
+
 class OutputPathError(TaichiShrinkError):
     """An output path cannot be written."""
 

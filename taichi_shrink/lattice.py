@@ -108,11 +108,29 @@ def random_seeds(L: int, a: float, rng: np.random.Generator) -> np.ndarray:
     return centre + a * (rng.random((L * L, 2)) - 0.5)
 
 
+def _not_a_seeds_file(p: Path) -> str | None:
+    """Why ``p`` cannot be read as a seeds file (a directory, missing, not a regular
+    file), or None where it is a file. A relative path is taken from the current folder
+    (also one in a config file): where it is missing, the message names that folder."""
+    if p.is_file():
+        return None
+    if p.is_dir():
+        return f"seeds file {str(p)!r} is a directory, not a file; give a .npy, .csv or .txt file of N x 2 seeds"
+    if p.exists():
+        return f"seeds file {str(p)!r} is not a regular file; give a .npy, .csv or .txt file of N x 2 seeds"
+    if p.is_absolute():
+        return f"seeds file {str(p)!r} does not exist"
+    return (f"seeds file {str(p)!r} does not exist in {os.path.abspath(os.curdir)!r} (a relative path is "
+            f"taken from the current folder, also in a config file)")
+
+
 def load_seeds(path: str | Path, L: int) -> np.ndarray:
-    """Read user seeds (N x 2) from ``.npy``, ``.csv`` or ``.txt``; check they lie in (0, L)^2."""
+    """Read user seeds (N x 2) from ``.npy``, ``.csv`` or ``.txt``; check they are real
+    numbers and lie in (0, L)^2."""
     p = Path(path)
-    if not p.is_file():
-        raise InputFileError(f"seeds file {str(p)!r} does not exist")
+    why = _not_a_seeds_file(p)
+    if why is not None:
+        raise InputFileError(why)
     try:
         if p.suffix == ".npy":
             pts = np.load(p, allow_pickle=False)
@@ -126,7 +144,14 @@ def load_seeds(path: str | Path, L: int) -> np.ndarray:
         raise
     except Exception as exc:  # numpy raises ValueError/OSError/EOFError on bad files
         raise InputFileError(f"seeds file {str(p)!r} cannot be read: {exc}") from None
-    pts = np.asarray(pts, dtype=float)
+    pts = np.asarray(pts)
+    if pts.dtype.kind == "c":
+        raise InputFileError(f"seeds file {str(p)!r} holds complex values (dtype {pts.dtype}); expected N x 2 "
+                             f"real numbers")
+    if pts.dtype.kind not in "iuf":            # strings, bytes, structured records, dates, booleans
+        raise InputFileError(f"seeds file {str(p)!r} holds non-numeric values (dtype {pts.dtype}); "
+                             f"expected N x 2 numbers")
+    pts = pts.astype(float)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
         raise InputFileError(f"seeds file {str(p)!r} holds an array of shape {pts.shape}; expected N x 2 with N >= 2")
     if not np.all(np.isfinite(pts)):

@@ -15,20 +15,44 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 from .errors import ParameterError
 
-__all__ = ["Params", "load_params", "PARAM_DOCS"]
+__all__ = ["Params", "load_params", "build_params", "config_sources", "PARAM_DOCS", "MAX_THREADS",
+           "EDGE_TOL_MAX"]
+
+
+def _affinity_cores() -> int:
+    """CPU cores this process may run on [count] (its CPU affinity; the machine's count
+    where the platform has none): :func:`taichi_shrink.runtime.cores`, without Taichi."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+#: the most CPU threads a run may ask for [count]: max(256, 4 x the cores this process may
+#: run on). Taichi starts every one of them at ``init`` (one run asking for 100000 made
+#: 32,320 threads, used up the kernel's PIDs and never progressed), and threads beyond the
+#: cores only spin (:func:`taichi_shrink.runtime.init` warns)
+MAX_THREADS = max(256, 4 * _affinity_cores())
+#: the largest ``edge_tol`` [l]: it is a tolerance for degenerate Voronoi edges (MODEL §2
+#: uses 1e-9 l). 0.1 l already takes 6% of the beams of an a = 0.8 lattice away (L = 30:
+#: 2436 of 2583), 0.7 l half of them, 1.5 l all but a few, and 10 l gives non-finite geometry
+EDGE_TOL_MAX = 0.1
 
 
 def _meta(doc: str, unit: str = "", *, lo=None, hi=None, lo_open=False, hi_open=False,
-          choices=None, physical=True):
+          choices=None, physical=True, why: str = ""):
+    """A field's metadata: help text, unit, allowed range or choices, whether it changes
+    results (``physical``), and ``why``: a note on the range, added to its error message."""
     return {"doc": doc, "unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open,
-            "hi_open": hi_open, "choices": choices, "physical": physical}
+            "hi_open": hi_open, "choices": choices, "physical": physical, "why": why}
 
 
 @dataclass(frozen=True)
@@ -51,7 +75,10 @@ class Params:
     seeds: str | None = field(default=None, metadata=_meta(
         "file of N x 2 Voronoi seeds (.npy, .csv, .txt) instead of the random lattice"))
     edge_tol: float = field(default=1e-9, metadata=_meta(
-        "shared Voronoi edges this long or shorter carry no beam (MODEL §2 choice)", "l", lo=0.0))
+        f"shared Voronoi edges this long or shorter carry no beam (MODEL §2 choice); a tolerance for "
+        f"degenerate edges: 0 <= edge_tol <= {EDGE_TOL_MAX:g}", "l", lo=0.0, hi=EDGE_TOL_MAX,
+        why="l; a tolerance for degenerate Voronoi edges, MODEL §2 uses 1e-9 l; a larger one deletes "
+            "real beams"))
     # --- material (MODEL §2, §3, Table I) ---
     rho: float = field(default=5.0, metadata=_meta("density", "g/cm^3", lo=0.0, lo_open=True))
     E: float = field(default=1e9, metadata=_meta("Young modulus of the beams", "dyn/cm^2", lo=0.0, lo_open=True))
@@ -110,8 +137,11 @@ class Params:
     arch: str = field(default="cpu", metadata=_meta(
         "Taichi backend", choices=("cpu", "cuda"), physical=False))
     threads: int = field(default=0, metadata=_meta(
-        "CPU threads of the Taichi runtime (0: every core this process may run on, its CPU affinity)",
-        "", lo=0, physical=False))
+        f"CPU threads of the Taichi runtime (0: every core this process may run on, its CPU affinity; "
+        f"at most max(256, 4 x those cores) = {MAX_THREADS})",
+        "", lo=0, hi=MAX_THREADS, physical=False,
+        why=f"{MAX_THREADS} = max(256, 4 x the {_affinity_cores()} cores this process may run on); "
+            f"0 uses every core"))
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -172,55 +202,78 @@ def _range_text(name: str, m: dict) -> str:
     return parts[0] if parts else "any value"
 
 
+def _refuse(name: str, message: str) -> ParameterError:
+    """A ParameterError about parameter ``name`` (kept on it as ``parameter``, so that
+    :func:`build_params` can say where the value came from)."""
+    exc = ParameterError(message)
+    exc.parameter = name
+    return exc
+
+
 def _check(f: dataclasses.Field, value: Any) -> Any:
     name, m = f.name, f.metadata
     typ = f.type if isinstance(f.type, str) else f.type.__name__
     if typ == "bool":
         if not isinstance(value, bool):
-            raise ParameterError(f"parameter {name!r} = {value!r} must be true or false")
+            raise _refuse(name, f"parameter {name!r} = {value!r} must be true or false")
         return value
     if typ == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             if isinstance(value, float) and value.is_integer():
                 value = int(value)
             else:
-                raise ParameterError(f"parameter {name!r} = {value!r} must be an integer")
+                raise _refuse(name, f"parameter {name!r} = {value!r} must be an integer")
     elif typ == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f"parameter {name!r} = {value!r} must be a number")
+            raise _refuse(name, f"parameter {name!r} = {value!r} must be a number")
         value = float(value)
         if not math.isfinite(value):
-            raise ParameterError(f"parameter {name!r} = {value!r} must be finite")
+            raise _refuse(name, f"parameter {name!r} = {value!r} must be finite")
     elif typ == "str":
         if not isinstance(value, str):
-            raise ParameterError(f"parameter {name!r} = {value!r} must be a string")
+            raise _refuse(name, f"parameter {name!r} = {value!r} must be a string")
     elif typ == "str | None":
         if value is not None and not isinstance(value, (str, Path)):
-            raise ParameterError(f"parameter {name!r} = {value!r} must be a file path")
+            raise _refuse(name, f"parameter {name!r} = {value!r} must be a file path")
         return None if value is None else str(value)
     if m["choices"] is not None and value not in m["choices"]:
-        raise ParameterError(
-            f"parameter {name!r} = {value!r} is not allowed; choose one of {', '.join(m['choices'])}")
+        raise _refuse(name,
+                      f"parameter {name!r} = {value!r} is not allowed; choose one of {', '.join(m['choices'])}")
     lo, hi = m["lo"], m["hi"]
     bad = ((lo is not None and (value < lo or (m["lo_open"] and value == lo)))
            or (hi is not None and (value > hi or (m["hi_open"] and value == hi))))
     if bad:
-        raise ParameterError(f"parameter {name!r} = {value!r} is out of range; allowed: {_range_text(name, m)}")
+        why = f" ({m['why']})" if m.get("why") else ""
+        raise _refuse(name, f"parameter {name!r} = {value!r} is out of range; allowed: {_range_text(name, m)}{why}")
     return value
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; top-level keys with ``-`` spelled ``_`` (keys not checked)."""
+    """Parse a TOML file; top-level keys with ``-`` spelled ``_`` (keys not checked). A key
+    given twice in the two spellings (``strain-rate`` and ``strain_rate``) is refused."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        raw = p.read_bytes()
     except OSError as exc:
         raise ParameterError(f"config file {str(p)!r} cannot be read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"config file {str(p)!r} cannot be read: not UTF-8 text (byte "
+                             f"0x{raw[exc.start]:02x} at position {exc.start}); TOML files are UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
-    return {k.replace("-", "_"): v for k, v in data.items()}
+    out: dict[str, Any] = {}
+    spelled: dict[str, str] = {}
+    for k, v in data.items():
+        key = k.replace("-", "_")
+        if key in out:
+            raise ParameterError(f"config file {str(p)!r} gives {key!r} twice, as {spelled[key]!r} and as "
+                                 f"{k!r} (the same key in two spellings); give it once")
+        out[key], spelled[key] = v, k
+    return out
 
 
 def read_toml(path: str | Path, extra: Sequence[str] = ()) -> dict[str, Any]:
@@ -235,15 +288,37 @@ def read_toml(path: str | Path, extra: Sequence[str] = ()) -> dict[str, Any]:
     return data
 
 
+def build_params(values: Mapping[str, Any], sources: Mapping[str, str] | None = None) -> Params:
+    """``Params(**values)``; where a value is refused and ``sources`` says where it was
+    given (parameter name -> e.g. ``"config file 'c.toml'"``), the message begins with that
+    place: ``config file 'c.toml': parameter 'delta' = 2 is out of range; ...``."""
+    try:
+        return Params(**values)
+    except ParameterError as exc:
+        where = (sources or {}).get(getattr(exc, "parameter", None))
+        if where is None:
+            raise
+        raise _refuse(exc.parameter, f"{where}: {exc}") from None
+
+
+def config_sources(config: str | Path, keys: Sequence[str]) -> dict[str, str]:
+    """The ``sources`` of :func:`build_params` for the parameters ``keys`` read from the
+    config file ``config``."""
+    where = f"config file {str(Path(config))!r}"
+    return {k: where for k in keys}
+
+
 def load_params(config: str | Path | None = None, **overrides: Any) -> Params:
     """Parameters from defaults, then an optional TOML file, then explicit overrides.
 
-    ``None`` values in ``overrides`` mean "not given" and are ignored.
+    ``None`` values in ``overrides`` mean "not given" and are ignored. A value of the file
+    that is refused is named with the file (:func:`build_params`).
     """
     values: dict[str, Any] = {}
     if config is not None:
         values.update(read_toml(config))
     given = {k: v for k, v in overrides.items() if v is not None}
     _refuse_unknown(given, "parameter")
+    sources = config_sources(config, [k for k in values if k not in given]) if config is not None else {}
     values.update(given)
-    return Params(**values)
+    return build_params(values, sources)

@@ -47,14 +47,16 @@ from typing import Any
 import h5py
 import numpy as np
 
-from .atomic import atomic_write
-from .errors import InputFileError, OutputPathError, ParameterError
+from .atomic import atomic_write, why_not_a_folder
+from .errors import InputFileError, NewerFormatError, OutputPathError, ParameterError
 
 __all__ = ["RunData", "write_run", "read_run", "versions", "package_versions", "check_writable", "check_run_path",
-           "FORMAT", "FORMAT_VERSION"]
+           "check_run_name", "FORMAT", "FORMAT_VERSION", "READ_FORMAT_VERSIONS"]
 
 FORMAT = "taichi-shrink run"
 FORMAT_VERSION = 1
+#: the format versions :func:`read_run` reads (a file without the attribute is taken as 1)
+READ_FORMAT_VERSIONS = tuple(range(1, FORMAT_VERSION + 1))
 
 
 def versions() -> dict[str, str]:
@@ -104,10 +106,15 @@ class RunData:
 
 def check_writable(path: str | Path, what: str = "output file") -> Path:
     """Fail early, with a clear message, if ``path`` cannot be created."""
+    if not str(path):       # Path("") is ".", a name the user never gave
+        raise OutputPathError(f"{what} name '' is empty; give a file name")
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
     if p.is_dir():
         raise OutputPathError(f"{what} {str(p)!r} is a directory; give a file name")
+    blocked = why_not_a_folder(parent)
+    if blocked is not None:
+        raise OutputPathError(f"{what} {str(p)!r} cannot be written: {blocked}")
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -130,14 +137,23 @@ def check_writable(path: str | Path, what: str = "output file") -> Path:
 RUN_SUFFIXES = (".h5", ".hdf5")
 
 
-def check_run_path(path: str | Path) -> Path:
-    """A run file's path: an HDF5 name (``.h5`` or ``.hdf5``) where a file can be created;
-    raises ParameterError / OutputPathError naming it."""
+def check_run_name(path: str | Path) -> Path:
+    """A run file's name, checked without touching the file system: not empty, and an
+    HDF5 name (``.h5`` or ``.hdf5``); raises ParameterError naming it."""
+    if not str(path):       # Path("") is ".", a name the user never gave
+        raise ParameterError(f"parameter 'out' = '' is empty; give the run file to write, a name ending in "
+                             f"{' or '.join(RUN_SUFFIXES)}")
     p = Path(path)
     if p.suffix.lower() not in RUN_SUFFIXES:
         raise ParameterError(f"parameter 'out' = {str(p)!r} has the suffix {p.suffix!r}; a run file is "
                              f"HDF5: allowed {', '.join(RUN_SUFFIXES)}")
-    return check_writable(p, "run file")
+    return p
+
+
+def check_run_path(path: str | Path) -> Path:
+    """A run file's path: an HDF5 name (``.h5`` or ``.hdf5``) where a file can be created
+    (its missing folders are made); raises ParameterError / OutputPathError naming it."""
+    return check_writable(check_run_name(path), "run file")
 
 
 def write_run(path: str | Path, data: RunData) -> Path:
@@ -161,14 +177,84 @@ def write_run(path: str | Path, data: RunData) -> Path:
 
 _REQUIRED = {"lattice": ("seeds", "area", "boundary", "centroid", "mass", "vert_offset", "verts"),
              "beams": ("i", "j", "broken_at")}
+#: the shape each dataset must have where the file holds it: numbers, or the sizes N
+#: (polygons), B (beams), S (snapshots), N+1 and V (vertices: any number)
+_SHAPES = {"lattice": {"seeds": ("N", 2), "area": ("N",), "centroid": ("N", 2), "mass": ("N",),
+                       "inertia": ("N",), "radius": ("N",), "boundary": ("N",), "vert_offset": ("N+1",),
+                       "verts": ("V", 2)},
+           "beams": {"i": ("B",), "j": ("B",), "edge": ("B", 2, 2), "l0": ("B",), "eps_th": ("B",),
+                     "theta_th": ("B",), "broken_at": ("B",), "broken_step": ("B",)},
+           "snapshots": {"strain": ("S",), "displacement": ("S", "N", 2), "rotation": ("S", "N"),
+                         "beam_strain": ("S", "B")}}
+#: the dataset whose length sets each size, and what the size counts
+_SIZES = {"N": ("lattice/area", "polygon"), "B": ("beams/i", "beam"), "S": ("snapshots/strain", "snapshot")}
+
+
+def _check_shapes(f: h5py.File, p: Path, snapshots: bool) -> None:
+    """An InputFileError naming the file and the dataset whose shape does not fit the
+    others (``beams/broken_at`` of 5 values where ``beams/i`` has 264 beams)."""
+    def shape(name: str) -> tuple[int, ...] | None:
+        obj = f.get(name)
+        return tuple(obj.shape) if isinstance(obj, h5py.Dataset) else None
+
+    sizes: dict[str, int] = {}
+    for key, (name, _) in _SIZES.items():
+        have = shape(name)
+        if have is not None and len(have) == 1:
+            sizes[key] = have[0]
+    if "N" in sizes:
+        sizes["N+1"] = sizes["N"] + 1
+    for group, datasets in _SHAPES.items():
+        if group == "snapshots" and not snapshots:
+            continue
+        for name, want in datasets.items():
+            have = shape(f"{group}/{name}")
+            if have is None:
+                continue
+            dims = [sizes.get(d) if isinstance(d, str) else d for d in want]
+            if len(have) == len(want) and all(w is None or h == w for h, w in zip(have, dims)):
+                continue
+            expected = "(" + ", ".join(str(d if w is None else w) for d, w in zip(want, dims)) \
+                       + ("," if len(want) == 1 else "") + ")"
+            notes = [f"one per {_SIZES[d][1]}, as {_SIZES[d][0]}" for d in dict.fromkeys(want)
+                     if isinstance(d, str) and d in _SIZES and d in sizes and _SIZES[d][0] != f"{group}/{name}"]
+            raise InputFileError(f"run file {str(p)!r} has dataset {group}/{name} of shape {have}; expected "
+                                 f"{expected}" + (f" ({', '.join(notes)})" if notes else ""))
+
+
+def _check_format_version(f: h5py.File, p: Path) -> None:
+    """An InputFileError naming the file, its format version and the versions this package
+    reads, where the file's is not one of them (a newer one: made by a newer taichi-shrink)."""
+    from . import __version__
+    v = f.attrs.get("format_version", 1)
+    shown = v.item() if isinstance(v, np.generic) else v
+    try:
+        n = int(shown) if float(shown) == int(shown) else None
+    except (TypeError, ValueError, OverflowError):
+        n = None
+    if n in READ_FORMAT_VERSIONS:
+        return
+    plural = "s" if len(READ_FORMAT_VERSIONS) > 1 else ""
+    newer = n is not None and n > max(READ_FORMAT_VERSIONS)
+    why = "it was made by a newer taichi-shrink; upgrade taichi-shrink to read it" if newer else "it cannot be read"
+    error = NewerFormatError if newer else InputFileError
+    raise error(f"run file {str(p)!r} has format version {shown!r}; this taichi-shrink ({__version__}) reads "
+                f"format version{plural} {', '.join(map(str, READ_FORMAT_VERSIONS))}: {why}")
 
 
 def read_run(path: str | Path, *, snapshots: bool = True) -> RunData:
-    """Read a run file; raise :class:`InputFileError` naming the file if it is missing,
-    truncated, incomplete or lacks a required dataset."""
+    """Read a run file; raise :class:`InputFileError` naming the file if it is missing (or
+    a directory), truncated, of a format version this package does not read (a newer
+    one), incomplete, lacks a required dataset or holds one of the wrong shape."""
+    if not str(path):       # Path("") is ".", a name the user never gave
+        raise InputFileError("run file name '' is empty; give a run file (RUN.h5)")
     p = Path(path)
-    if not p.is_file():
+    if p.is_dir():
+        raise InputFileError(f"run file {str(p)!r} is a directory, not a run file")
+    if not p.exists():
         raise InputFileError(f"run file {str(p)!r} does not exist")
+    if not p.is_file():
+        raise InputFileError(f"run file {str(p)!r} is not a regular file")
     try:
         f = h5py.File(p, "r")
     except OSError as exc:
@@ -176,12 +262,14 @@ def read_run(path: str | Path, *, snapshots: bool = True) -> RunData:
     with f:
         if f.attrs.get("format") != FORMAT:
             raise InputFileError(f"run file {str(p)!r} is not a taichi-shrink run file")
+        _check_format_version(f, p)
         if not bool(f.attrs.get("complete", False)):
             raise InputFileError(f"run file {str(p)!r} is incomplete")
         for group, names in _REQUIRED.items():
             for name in names:
                 if f"{group}/{name}" not in f:
                     raise InputFileError(f"run file {str(p)!r} has no dataset {group}/{name}")
+        _check_shapes(f, p, snapshots)
         try:
             params = json.loads(f.attrs["params"])
             out = RunData(

@@ -19,6 +19,7 @@ from pathlib import Path
 import taichi as ti
 
 from .errors import ParameterError
+from .params import MAX_THREADS
 
 __all__ = ["init", "current", "real_dtype", "cores", "caches", "l2_bytes"]
 
@@ -82,7 +83,9 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
     Parameters
     ----------
     arch : "cpu" or "cuda"
-    threads : CPU threads (0: every core this process may run on, :func:`cores`).
+    threads : CPU threads (0: every core this process may run on, :func:`cores`), at most
+        :data:`~taichi_shrink.params.MAX_THREADS` = max(256, 4 x those cores): Taichi
+        starts them all here, and more than the machine can hold would hang the process.
         Results do not depend on it.
     precision : "f64" or "f32", the default float type of fields and kernels.
     """
@@ -94,8 +97,10 @@ def init(arch: str = "cpu", threads: int = 0, precision: str = "f64", *,
     if isinstance(threads, bool) or not isinstance(threads, numbers.Integral):
         raise ParameterError(f"parameter 'threads' = {threads!r} must be an integer (0: every core)")
     threads = int(threads)
-    if threads < 0:
-        raise ParameterError(f"parameter 'threads' = {threads!r} is out of range; allowed: 0 <= threads")
+    if not 0 <= threads <= MAX_THREADS:        # before Taichi starts a thread
+        raise ParameterError(f"parameter 'threads' = {threads!r} is out of range; allowed: 0 <= threads <= "
+                             f"{MAX_THREADS} ({MAX_THREADS} = max(256, 4 x the {cores()} cores this process "
+                             f"may run on); 0 uses every core)")
     want = {"arch": arch, "threads": threads or cores(), "precision": precision, "debug": debug}
     if _STATE == want and not force:
         return _STATE

@@ -36,7 +36,7 @@ from .runfile import RunData, check_run_path, versions, write_run
 from .runtime import current, init
 
 __all__ = ["Simulation", "RunResult", "simulate", "simulate_batch", "Observer", "read_checkpoint",
-           "CHECKPOINT_FORMAT"]
+           "CHECKPOINT_FORMAT", "stable_omega_dt"]
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +127,42 @@ def _first_step_at(target: float, per_step: float) -> int:
     return n
 
 
+def _next_record(strain: float, every: float, done: int) -> tuple[int, float]:
+    """The history row after row ``done``: the smallest k > done with k * every > strain,
+    and that strain k * every, computed directly (the same k as counting up one row at a
+    time, which took ~1e294 rounds for every = 1e-300). Where the rows are closer than
+    the strain's float resolution (strain / every >= 2^52), the next row is simply the
+    next strain above ``strain`` (k stays ``done``): a record_every below the strain of one
+    step records every step."""
+    q = strain / every
+    if not q < 2.0**52:
+        return done, math.nextafter(strain, math.inf)
+    k = max(done + 1, math.floor(q) + 1)       # the rounded quotient may be one off
+    while k > done + 1 and (k - 1) * every > strain:
+        k -= 1
+    while k * every <= strain:
+        k += 1
+    return k, k * every
+
+
+def stable_omega_dt(integrator: str, gamma_dt: float) -> tuple[float, str]:
+    """The largest omega_max * dt at which ``integrator`` is taken to be stable, and a
+    sentence saying why (for the time-step warning and the instability error).
+
+    omega_max is an upper bound of the highest angular frequency omega, 1.6-1.8 times it
+    on random lattices (:meth:`~taichi_shrink.engine.model.Model.omega_max`); ``gamma_dt``
+    is the substrate damping rate gamma [1/s] times dt. The Gear step (undamped) is
+    unstable above omega dt ~ 0.31, so omega_max dt <~ 0.5. The velocity Verlet step, whose
+    drag -gamma m v takes the half-step velocity, is stable for omega dt < sqrt(4 - 2
+    gamma dt) (its amplification matrix: 2 undamped, 1.98 at the default gamma dt = 0.04),
+    which omega_max dt below that guarantees."""
+    if integrator == "verlet":
+        bound = math.sqrt(max(4.0 - 2.0 * gamma_dt, 0.0))
+        return bound, (f"velocity Verlet needs omega*dt < sqrt(4 - 2 gamma*dt) = {bound:.2f} of the highest "
+                       f"frequency (2 undamped), which omega_max*dt < {bound:.2f} guarantees")
+    return 0.5, "the Gear integrator needs <~ 0.3 of the highest frequency, i.e. omega_max*dt <~ 0.5"
+
+
 class Simulation:
     """A batch of samples ready to run.
 
@@ -175,10 +211,18 @@ class Simulation:
             raise ParameterError("the engine given does not fit this batch (other field shapes, time step, "
                                  "integrator, switches or team threads); build a new one (engine=None)")
         w = self.model.omega_max() * p0.dt
-        if w > 0.5:
-            log.warning("omega_max * dt = %.2f exceeds 0.5 (omega_max: an upper bound of the highest "
-                        "frequency, 1.6-1.8 times it; the Gear integrator needs <~ 0.3 of the highest "
-                        "frequency itself); the integration may be unstable: reduce dt (now %g s)", w, p0.dt)
+        gamma_dt = float(np.max(self.model.polygon_gamma, initial=0.0)) * p0.dt
+        bound, needs = stable_omega_dt(p0.integrator, gamma_dt)
+        if p0.integrator == "gear5":
+            needs = "the Gear integrator needs <~ 0.3 of the highest frequency itself"
+        if w > bound:
+            log.warning("omega_max * dt = %.2f exceeds %s (omega_max: an upper bound of the highest "
+                        "frequency, 1.6-1.8 times it; %s); the integration may be unstable: reduce dt "
+                        "(now %g s)", w, f"{bound:.3g}", needs, p0.dt)
+        if p0.protocol == "rate" and p0.record_every < p0.strain_rate * p0.dt:
+            log.warning("parameter 'record_every' = %g is below the strain of one time step (strain_rate*dt = "
+                        "%g): the run file's history gets a row every step", p0.record_every,
+                        p0.strain_rate * p0.dt)
         if p0.elastic_speedup > 1 and len(plist) > 1 and p0.protocol == "rate":
             log.warning("elastic_speedup = %g in a batch of %d: the fast-forward ends for all samples at "
                         "once, so each sample's result differs (within the quasi-static tolerance) from "
@@ -216,8 +260,9 @@ class Simulation:
             raise NumericalInstabilityError(
                 f"numerical instability at strain {self.strain:.6g} (step {self.n}) in the sample with "
                 f"seed={p.seed}, delta={p.delta:g}: {what}. Likely cause: the time step dt = {p.dt:g} s is "
-                f"too large (omega_max*dt = {self.model.omega_max() * p.dt:.2f}, an upper bound; the Gear "
-                f"integrator needs <~ 0.3 of the highest frequency, i.e. omega_max*dt <~ 0.5) or the damping is off (zeta = {p.zeta:g}, gamma*dt = {gamma * p.dt:.2g}). "
+                f"too large (omega_max*dt = {self.model.omega_max() * p.dt:.2f}, an upper bound; "
+                f"{stable_omega_dt(p.integrator, gamma * p.dt)[1]}) or the damping is off (zeta = {p.zeta:g}, "
+                f"gamma*dt = {gamma * p.dt:.2g}). "
                 f"Reduce dt or check zeta; no run file was written.")
 
     def _close_observers(self, failed: bool = False) -> None:
@@ -323,9 +368,9 @@ class Simulation:
     def _after_chunk(self) -> None:
         rs = self._rs
         self._check()
-        while rs.next_record <= self.strain + self._tol:
-            rs.rec_k += 1
-            rs.next_record = rs.rec_k * self.params[0].record_every
+        if rs.next_record <= self.strain + self._tol:
+            rs.rec_k, rs.next_record = _next_record(self.strain + self._tol, self.params[0].record_every,
+                                                    rs.rec_k)
         for obs in self._observers:
             while obs.next_strain() <= self.strain:
                 obs.update(self.sample_state(0))

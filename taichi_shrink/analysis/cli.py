@@ -13,8 +13,9 @@ mass; ``fragments`` counts every fragment, M1 and M2 leave the largest out)::
 
 ``eps_k`` (first break) and ``eps_c`` (first strain of the maximum of M2/M1) are per-run
 values repeated on each of its rows. ``--grid N`` puts N equally spaced strains from 0
-to each run's own final strain (default N = 101). The HDF5 form holds the same columns
-as datasets of the group ``stats`` (``file`` as UTF-8 strings) and one row per run in
+to each run's own final strain (default N = 101; 2 <= N <= :data:`MAX_GRID`). The table
+may not be one of the run files read (it would replace the run). The HDF5 form holds the
+same columns as datasets of the group ``stats`` (``file`` as UTF-8 strings) and one row per run in
 the group ``runs`` (file, delta, seed, final_strain, eps_k, eps_c, max_M2_over_M1, m0 [g],
 n_polygons, n_beams); it is readable with h5py alone, and its attributes record the
 versions of the software that made it (``taichi_shrink_version``, ``numpy_version``,
@@ -39,13 +40,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..atomic import atomic_write
-from ..errors import ParameterError
+from ..errors import InputFileError, ParameterError
 from ..runfile import check_writable
 from .network import BeamNetwork
 from .observables import DEFAULT_GRID, RunObservables
 
 __all__ = ["add_analyze_arguments", "cmd_analyze", "analyze", "parse_strains", "COLUMNS",
-           "write_table"]
+           "write_table", "MAX_GRID"]
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +57,9 @@ _INT_COLUMNS = ("n_broken", "fragments", "seed")
 _RUN_COLUMNS = ("file", "delta", "seed", "final_strain", "eps_k", "eps_c", "max_M2_over_M1",
                 "m0", "n_polygons", "n_beams")
 _SUFFIXES = {".csv": "csv", ".h5": "h5", ".hdf5": "h5"}
+#: the most strains ``--grid`` may put on each run (a row per strain and run; far more than
+#: a run file resolves, and the bound keeps a typo from asking for terabytes)
+MAX_GRID = 100_000
 
 
 def add_analyze_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -66,19 +70,24 @@ def add_analyze_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
                        help="comma-separated imposed strains, each in [0, the run's final strain]")
     which.add_argument("--grid", metavar="N", type=int, default=None,
                        help=f"N equally spaced strains from 0 to each run's final strain "
-                            f"(default {DEFAULT_GRID})")
+                            f"(default {DEFAULT_GRID}; 2 <= N <= {MAX_GRID})")
     parser.add_argument("--include-boundary", action="store_true",
                         help="count the fixed boundary polygons as fragment polygons "
                              "(default: they are the wall, in no fragment)")
     parser.add_argument("--out", required=True, metavar="stats.csv|stats.h5",
-                        help="output table: .csv, or .h5/.hdf5 for HDF5")
+                        help="output table: .csv, or .h5/.hdf5 for HDF5 (not one of the run files)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     return parser
 
 
 def parse_strains(text: str) -> np.ndarray:
-    """'0.01,0.02' -> array([0.01, 0.02]); a :class:`ParameterError` for anything else."""
-    parts = [p.strip() for p in str(text).split(",") if p.strip()]
+    """'0.01,0.02' -> array([0.01, 0.02]); a :class:`ParameterError` for anything else
+    (an empty item, as in '0.01,,0.02' or '0.01,', is refused, as ``sweep`` refuses it)."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if any(parts) and not all(parts):
+        raise ParameterError(f"parameter 'strains' = {text!r} is malformed (an empty item); allowed: a "
+                             f"comma-separated list of finite numbers, e.g. 0.01,0.02,0.03")
+    parts = [p for p in parts if p]
     try:
         vals = np.array([float(p) for p in parts], dtype=float)
     except ValueError:
@@ -88,6 +97,33 @@ def parse_strains(text: str) -> np.ndarray:
         raise ParameterError(f"parameter 'strains' = {text!r} must be a comma-separated list of "
                              f"finite numbers, e.g. 0.01,0.02,0.03")
     return vals
+
+
+def check_grid(grid: int | None) -> int | None:
+    """``grid`` (the number of strains per run) if 2 <= grid <= :data:`MAX_GRID` or None,
+    else a :class:`ParameterError` naming it."""
+    if grid is not None and (isinstance(grid, bool) or not isinstance(grid, (int, np.integer))
+                             or not 2 <= grid <= MAX_GRID):
+        raise ParameterError(f"parameter 'grid' = {grid!r} is out of range; allowed: an integer, "
+                             f"2 <= grid <= {MAX_GRID}")
+    return grid
+
+
+def check_not_an_input(out: str | os.PathLike, runs: Sequence[str | os.PathLike]) -> None:
+    """A :class:`ParameterError` if the output table ``out`` is (the same file as) one of
+    the run files ``runs``: writing it would replace the run."""
+    o = Path(out)
+    for run in runs:
+        r = Path(run)
+        if not str(run):
+            continue
+        try:           # the same file under another name (a link) too; else the same path
+            same = os.path.samefile(o, r) if o.exists() and r.exists() else o.resolve() == r.resolve()
+        except (OSError, RuntimeError):
+            same = False
+        if same:
+            raise ParameterError(f"option '--out' = {str(out)!r} is one of the run files to analyse "
+                                 f"({str(run)!r}); give another file name")
 
 
 def _out_format(out: str | os.PathLike) -> str:
@@ -179,17 +215,21 @@ def write_table(out: str | os.PathLike, table: dict[str, np.ndarray],
 def cmd_analyze(args: argparse.Namespace) -> int:
     """Run ``taichi-shrink analyze`` with parsed ``args``; returns the exit status (0).
 
-    Raises :class:`~taichi_shrink.errors.ParameterError` (bad option, strain outside a
-    run's range — naming the file and the range) or
+    Raises :class:`~taichi_shrink.errors.ParameterError` (bad option, an ``--out`` that is
+    one of the run files, strain outside a run's range — naming the file and the range) or
     :class:`~taichi_shrink.errors.InputFileError` (missing, truncated or incomplete run
     file, no ``beams/broken_at``) for the caller to report.
     """
+    grid = check_grid(getattr(args, "grid", None))       # first: nothing is read or written before
+    strains = parse_strains(args.strains) if getattr(args, "strains", None) is not None else None
+    if not str(args.out):
+        raise ParameterError("option '--out' = '' is empty; give the table to write: stats.csv, or "
+                             "stats.h5 / stats.hdf5 for HDF5")
+    if any(not str(r) for r in args.runs):       # Path("") is ".", a name the user never gave
+        raise InputFileError("run file name '' is empty; give the run files to analyse, RUN.h5 ...")
+    check_not_an_input(args.out, args.runs)
     _out_format(args.out)
     check_writable(args.out, "output table")
-    strains = parse_strains(args.strains) if getattr(args, "strains", None) is not None else None
-    grid = getattr(args, "grid", None)
-    if grid is not None and grid < 2:
-        raise ParameterError(f"parameter 'grid' = {grid!r} is out of range; allowed: an integer >= 2")
     include_boundary = bool(getattr(args, "include_boundary", False))
     t0 = time.perf_counter()
     table, runs = analyze(args.runs, strains=strains, grid=grid, include_boundary=include_boundary,

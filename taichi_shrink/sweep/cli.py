@@ -60,12 +60,12 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                    help="address of a running Dask scheduler, e.g. tcp://host:8786 "
                         "(needs pip install \"taichi-shrink[dask]\")")
     s.add_argument("--scheduler-timeout", type=float, default=None, metavar="SECONDS",
-                   help="seconds to wait for the scheduler (default 10)")
+                   help="seconds to wait for the scheduler given by --scheduler (default 10)")
     s.add_argument("--batch", type=int, default=None, metavar="B",
                    help=f"runs simulated together as one system in a worker (default {DEFAULT_BATCH})")
     s.add_argument("--checkpoint-every", type=float, default=None, metavar="STRAIN",
                    help="save each batch's state every STRAIN of imposed strain, so that a killed sweep "
-                        "continues its batches from there (default: no checkpoints)")
+                        "continues its batches from there; 0 < STRAIN < until (default: no checkpoints)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     g = parser.add_argument_group(
         "model parameters: each takes a LIST, 'a,b,c' or 'start:stop:step' (stop included); "
@@ -141,12 +141,26 @@ def spec_from_args(args: argparse.Namespace) -> tuple[SweepSpec, dict[str, Any]]
                              "(or out = \"DIR\" in the [sweep] table of --config)")
     if not isinstance(out, str):
         raise ParameterError(f"option '--out' = {out!r} must be a folder name (a string)")
+    if not out.strip():
+        raise ParameterError(f"option '--out' = {out!r} is empty; give the sweep's folder, --out DIR "
+                             f"(or out = \"DIR\" in the [sweep] table of --config)")
     if scheduler is not None and not isinstance(scheduler, str):
         raise ParameterError(f"option '--scheduler' = {scheduler!r} must be an address, e.g. tcp://host:8786")
+    if scheduler is not None and not scheduler.strip():
+        raise ParameterError(f"option '--scheduler' = {scheduler!r} is empty; give the address of a Dask "
+                             f"scheduler, e.g. tcp://host:8786, or run with --workers N instead")
     for name in ("scheduler_timeout", "checkpoint_every"):
         v = given(name)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             raise ParameterError(f"option {option_name(name)!r} = {v!r} must be a number")
+    # a timeout without a scheduler to wait for is a mistake (as --workers with --scheduler);
+    # the file's timeout goes with the file's scheduler, which --workers may override
+    timeout_alone = args.scheduler_timeout if args.scheduler_timeout is not None else \
+        (opts.get("scheduler_timeout") if opts.get("scheduler") is None else None)
+    if scheduler is None and timeout_alone is not None:
+        raise ParameterError(f"option '--scheduler-timeout' = {timeout_alone!r} is given without '--scheduler': "
+                             f"it is how long to wait for a Dask scheduler; give --scheduler ADDRESS too, or "
+                             f"leave --scheduler-timeout out for local workers")
     run_opts = {"batch": given("batch", DEFAULT_BATCH), "workers": workers, "scheduler": scheduler,
                 "scheduler_timeout": float(given("scheduler_timeout", 10.0)),
                 "checkpoint_every": given("checkpoint_every"), "progress": not args.quiet, "out": out}
@@ -165,17 +179,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def add_report_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the options of ``taichi-shrink report`` to ``parser``; returns it."""
-    from .report import DEFAULT_BOOTSTRAP, DEFAULT_GRID, DEFAULT_PER_DECADE
+    from .report import DEFAULT_BOOTSTRAP, DEFAULT_GRID, DEFAULT_PER_DECADE, MAX_BOOTSTRAP, MAX_GRID, MAX_PER_DECADE
     parser.add_argument("dir", metavar="DIR", help="a sweep folder (its manifest sweep.json lists the runs; "
                                                    "without one every *.h5 in it is used)")
     parser.add_argument("--out", required=True, metavar="FIGDIR", help="folder for the figures (PNG and PDF) "
                                                                        "and the table (CSV and JSON)")
     parser.add_argument("--grid", type=int, default=DEFAULT_GRID, metavar="N",
-                        help=f"strains of the n_b and M_av curves (default {DEFAULT_GRID})")
+                        help=f"strains of the n_b and M_av curves, 2 <= N <= {MAX_GRID} (default {DEFAULT_GRID})")
     parser.add_argument("--per-decade", type=float, default=DEFAULT_PER_DECADE, metavar="B",
-                        help=f"logarithmic bins per decade of p(m) (default {DEFAULT_PER_DECADE:g})")
+                        help=f"logarithmic bins per decade of p(m), 0 < B <= {MAX_PER_DECADE:g} "
+                             f"(default {DEFAULT_PER_DECADE:g})")
     parser.add_argument("--bootstrap", type=int, default=DEFAULT_BOOTSTRAP, metavar="N",
-                        help=f"bootstrap resamples for the errors of tau and m_c (default {DEFAULT_BOOTSTRAP})")
+                        help=f"bootstrap resamples for the errors of tau and m_c, 0 <= N <= {MAX_BOOTSTRAP} "
+                             f"(default {DEFAULT_BOOTSTRAP})")
     parser.add_argument("--include-boundary", action="store_true",
                         help="count the fixed boundary polygons as fragment polygons")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

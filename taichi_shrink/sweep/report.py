@@ -46,6 +46,7 @@ import csv
 import json
 import logging
 import math
+import numbers
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -58,13 +59,22 @@ from ..errors import InputFileError, ParameterError
 from ..runfile import check_writable, package_versions
 
 __all__ = ["make_report", "Report", "sweep_files", "FIGURES", "TABLE_COLUMNS", "DATA_FILES", "CURVE_COLUMNS",
-           "DISTRIBUTION_COLUMNS", "DEFAULT_GRID", "DEFAULT_PER_DECADE", "DEFAULT_BOOTSTRAP", "low_delta_strains"]
+           "DISTRIBUTION_COLUMNS", "DEFAULT_GRID", "DEFAULT_PER_DECADE", "DEFAULT_BOOTSTRAP", "MAX_GRID",
+           "MAX_PER_DECADE", "MAX_BOOTSTRAP", "low_delta_strains"]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_GRID = 201
 DEFAULT_PER_DECADE = 5.0
 DEFAULT_BOOTSTRAP = 200
+#: upper bounds of the options, checked before any work: each group's curves hold ``grid``
+#: strains per run, p(m) ``per_decade`` bins per decade of mass, and the cutoff fit of each
+#: group one refit (a few milliseconds) per bootstrap resample; beyond these the report
+#: runs out of memory (grid, per_decade) or time (bootstrap: 1e5 resamples take minutes per
+#: group) without being any better
+MAX_GRID = 100_000
+MAX_PER_DECADE = 1000.0
+MAX_BOOTSTRAP = 100_000
 
 #: the data files written beside the figures and the table (module docstring)
 DATA_FILES = ("curves.csv", "distributions.csv")
@@ -99,11 +109,15 @@ def sweep_files(directory: str | Path) -> list[Path]:
     that exist, or every ``*.h5`` in the folder without a manifest."""
     from .spec import read_manifest
     d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise InputFileError(f"sweep folder {str(d)!r} is a file, not a folder; give the folder of a sweep "
+                             f"(the --out of taichi-shrink sweep)")
     if not d.is_dir():
         raise InputFileError(f"sweep folder {str(d)!r} does not exist")
     man = read_manifest(d)
     if man is not None:
         names = [r["file"] for r in man.get("runs", [])]
+        _no_directories([d / n for n in names])
         files = [d / n for n in names if (d / n).is_file()]
         missing = len(names) - len(files)
         if missing:
@@ -111,9 +125,19 @@ def sweep_files(directory: str | Path) -> list[Path]:
                         missing, len(names), d, len(files))
     else:
         files = sorted(d.glob("*.h5"))
+        _no_directories(files)
     if not files:
         raise InputFileError(f"sweep folder {str(d)!r} holds no run files")
     return files
+
+
+def _no_directories(paths: Sequence[Path]) -> None:
+    """Refuse a folder where a run file of the sweep should be (named like one)."""
+    dirs = [p for p in paths if p.is_dir()]
+    if dirs:
+        raise InputFileError(f"run file {str(dirs[0])!r} is a directory, not a run file"
+                             + (f" (and {len(dirs) - 1} more)" if len(dirs) > 1 else "")
+                             + "; move it out of the sweep folder")
 
 
 def low_delta_strains(eps_c: float, final: float, n: int = 4) -> np.ndarray:
@@ -162,9 +186,9 @@ class Report:
 
     Parameters
     ----------
-    grid : strains of each group's n_b and M_av curves.
-    per_decade : logarithmic bins per decade of p(m).
-    n_bootstrap : bootstrap resamples of the cutoff power-law fit.
+    grid : strains of each group's n_b and M_av curves (2 .. :data:`MAX_GRID`).
+    per_decade : logarithmic bins per decade of p(m) (> 0, at most :data:`MAX_PER_DECADE`).
+    n_bootstrap : bootstrap resamples of the cutoff power-law fit (0 .. :data:`MAX_BOOTSTRAP`).
     include_boundary : count the boundary polygons as fragment polygons.
 
     After :meth:`compute`: ``ensemble``, ``results`` (per group: fits at the final strain),
@@ -174,12 +198,17 @@ class Report:
 
     def __init__(self, grid: int = DEFAULT_GRID, per_decade: float = DEFAULT_PER_DECADE,
                  n_bootstrap: int = DEFAULT_BOOTSTRAP, include_boundary: bool = False) -> None:
-        if isinstance(n_bootstrap, bool) or not isinstance(n_bootstrap, int) or n_bootstrap < 0:
-            raise ParameterError(f"option '--bootstrap' = {n_bootstrap!r} is out of range; allowed: an integer >= 0")
-        if not (per_decade > 0):
-            raise ParameterError(f"option '--per-decade' = {per_decade!r} is out of range; allowed: > 0")
-        if isinstance(grid, bool) or not isinstance(grid, int) or grid < 2:
-            raise ParameterError(f"option '--grid' = {grid!r} is out of range; allowed: an integer >= 2")
+        if isinstance(n_bootstrap, bool) or not isinstance(n_bootstrap, int) or not 0 <= n_bootstrap <= MAX_BOOTSTRAP:
+            raise ParameterError(f"option '--bootstrap' = {n_bootstrap!r} is out of range; allowed: an integer, "
+                                 f"0 <= bootstrap <= {MAX_BOOTSTRAP}")
+        if isinstance(per_decade, bool) or not isinstance(per_decade, numbers.Real):
+            raise ParameterError(f"option '--per-decade' = {per_decade!r} must be a number")
+        if not (0 < per_decade <= MAX_PER_DECADE):
+            raise ParameterError(f"option '--per-decade' = {per_decade!r} is out of range; allowed: "
+                                 f"0 < per_decade <= {MAX_PER_DECADE:g}")
+        if isinstance(grid, bool) or not isinstance(grid, int) or not 2 <= grid <= MAX_GRID:
+            raise ParameterError(f"option '--grid' = {grid!r} is out of range; allowed: an integer, "
+                                 f"2 <= grid <= {MAX_GRID}")
         self.grid, self.per_decade = grid, float(per_decade)
         self.n_bootstrap, self.include_boundary = n_bootstrap, bool(include_boundary)
         self.notes: list[str] = []

@@ -74,7 +74,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from ..errors import InputFileError, ParameterError, TaichiShrinkError
+from ..errors import InputFileError, NewerFormatError, ParameterError, TaichiShrinkError
 from ..params import Params
 from ..runtime import cores
 from .spec import RunSpec, SweepSpec, check_directory, write_manifest
@@ -154,6 +154,8 @@ def run_is_complete(path: str | Path, params: Params) -> tuple[bool, str]:
         return False, "no file"
     try:
         data = read_run(p, snapshots=False)
+    except NewerFormatError as exc:    # a newer taichi-shrink's run: never overwritten
+        raise NewerFormatError(f"{exc}; the sweep stops rather than redo it with this version") from None
     except InputFileError as exc:
         return False, str(exc)
     want = params.to_dict(physical_only=True)
@@ -474,10 +476,48 @@ class _LocalBackend:
             self.ex.shutdown(wait=True)
 
 
+#: seconds beyond ``scheduler_timeout`` that the connection to a Dask scheduler may take in
+#: all (the client's own timeout covers the TCP connect, not a peer that accepts the
+#: connection and then never answers, or answers in another protocol)
+CONNECT_MARGIN = 2.0
+
+_CLIENT_CLASS = None
+
+
+def _client_class(distributed):
+    """A :class:`distributed.Client` that records itself in ``holder`` before it starts
+    connecting, so that a client whose connection failed or timed out can be closed at
+    once (made lazily: ``distributed`` is an optional dependency)."""
+    global _CLIENT_CLASS
+    if _CLIENT_CLASS is None:
+        class _SweepClient(distributed.Client):
+            def __init__(self, *args, holder: list, **kwargs) -> None:
+                holder.append(self)
+                super().__init__(*args, **kwargs)
+        _CLIENT_CLASS = _SweepClient
+    return _CLIENT_CLASS
+
+
+def _discard_client(client) -> None:
+    """Close a half-built client now, quickly and quietly, and mark it closed, so that
+    ``Client.__del__`` neither waits nor prints a traceback at exit (it closes a client
+    unless its status is ``closed``; closing at interpreter exit, with the client's IO
+    loop thread gone, times out after twice the connect timeout)."""
+    with contextlib.suppress(BaseException):
+        client.close(timeout=1)          # aborts a connection attempt still under way
+    client.status = "closed"
+    with contextlib.suppress(BaseException):
+        client._loop_runner.stop(timeout=1)
+
+
 class _DaskBackend:
     kind = "dask"
 
     def __init__(self, address: str, timeout: float) -> None:
+        """Connect to the Dask scheduler at ``address`` within ``timeout`` seconds (plus
+        :data:`CONNECT_MARGIN`), or raise :class:`ParameterError`: an unreachable or
+        malformed address, and a peer that is not a Dask scheduler (one that never answers,
+        or answers in another protocol) alike; no client is left behind then."""
         try:
             import distributed
         except ImportError:
@@ -486,15 +526,45 @@ class _DaskBackend:
                 f"install it with: pip install \"taichi-shrink[dask]\" (or: pip install \"dask[distributed]\")") from None
         self._distributed = distributed
         self.address = address
+        cls = _client_class(distributed)
+        holder: list = []
+        box: dict[str, Any] = {}
+
+        def connect() -> None:
+            try:
+                client = cls(address, timeout=timeout, set_as_default=False, holder=holder)
+                box["workers"] = client.scheduler_info().get("workers", {})
+                box["client"] = client
+            except BaseException as exc:  # noqa: BLE001 - reported by the thread that waits
+                box["error"] = exc
+
+        thread = threading.Thread(target=connect, name="dask-connect", daemon=True)
         try:
-            self.client = distributed.Client(address, timeout=timeout, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
+            thread.start()
+            thread.join(timeout + CONNECT_MARGIN)
+        except BaseException:
+            for c in holder:
+                _discard_client(c)
+            raise
+        if "client" not in box:
+            exc = box.get("error")           # before the clients are closed, which ends the thread
+            for c in holder:
+                _discard_client(c)
+            if exc is None:
+                why = f"no Dask handshake within {timeout:g} s"
+            elif isinstance(exc, (OSError, TimeoutError, ValueError)):
+                text = str(exc).splitlines()[0] if str(exc) else "no answer"
+                why = f"{type(exc).__name__}: {text}"
+            else:
+                why = f"the reply is not the Dask protocol ({type(exc).__name__})"
+            log.debug("connecting to the Dask scheduler %s failed: %r", address, exc)
             raise ParameterError(
                 f"option '--scheduler' = {address!r}: the Dask scheduler cannot be reached within "
-                f"{timeout:g} s ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else 'no answer'}); "
-                f"start one (dask scheduler; dask worker {address} --nthreads 1) or run with --workers N "
+                f"{timeout:g} s, or what answers there is not a Dask scheduler ({why}); start one "
+                f"(dask scheduler; dask worker {address} --nthreads 1) or run with --workers N "
                 f"instead; nothing was written") from None
-        workers = self.client.scheduler_info().get("workers", {})
+        self.client = box["client"]
+        workers = box["workers"]
         self.slots = max(1, len(workers))
         if not workers:
             log.warning("the Dask cluster at %s has no workers yet; tasks wait until one joins", address)
@@ -619,27 +689,42 @@ def run_sweep(spec: SweepSpec, directory: str | Path, *, workers: int | None = N
     ----------
     workers : local worker processes (default: the usable CPU cores, at most one per chunk).
     scheduler : address of a Dask scheduler (``tcp://host:8786``) instead of local workers.
-    scheduler_timeout : seconds to wait for the scheduler before giving up.
+    scheduler_timeout : seconds to wait for the scheduler before giving up (the connection as a
+        whole, handshake included, may take CONNECT_MARGIN s more).
     batch : most runs simulated together in one worker.
-    checkpoint_every : strain interval of chunk checkpoints (None: no checkpoints).
+    checkpoint_every : strain interval of chunk checkpoints (None: no checkpoints), below
+        every run's ``until``.
     progress : show the progress display (on a terminal; log lines otherwise).
 
     Raises :class:`ParameterError` / :class:`OutputPathError` for a bad option, a folder
     that holds another sweep, or an unreachable scheduler — before writing anything.
     """
+    if isinstance(directory, str) and not directory.strip():
+        raise ParameterError(f"option '--out' = {directory!r} is empty; give the sweep's folder, --out DIR")
     directory = Path(directory)
     if workers is not None and scheduler is not None:
         raise ParameterError("options '--workers' and '--scheduler' exclude each other: local worker "
                              "processes or a Dask cluster")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)):
+        raise ParameterError(f"option '--workers' = {workers!r} must be an integer (>= 1)")
+    if workers is not None and workers < 1:
         raise ParameterError(f"option '--workers' = {workers!r} is out of range; allowed: an integer >= 1")
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+    if isinstance(batch, bool) or not isinstance(batch, int):
+        raise ParameterError(f"option '--batch' = {batch!r} must be an integer (>= 1)")
+    if batch < 1:
         raise ParameterError(f"option '--batch' = {batch!r} is out of range; allowed: an integer >= 1")
-    if checkpoint_every is not None and not (checkpoint_every > 0 and math.isfinite(checkpoint_every)):
-        raise ParameterError(f"option '--checkpoint-every' = {checkpoint_every!r} is out of range; allowed: a "
-                             f"strain interval > 0")
-    if not (scheduler_timeout > 0):
-        raise ParameterError(f"option '--scheduler-timeout' = {scheduler_timeout!r} is out of range; allowed: > 0 s")
+    if checkpoint_every is not None:
+        if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, (int, float)):
+            raise ParameterError(f"option '--checkpoint-every' = {checkpoint_every!r} must be a number")
+        untils = {r.params.until for r in spec.runs()}
+        until = min(untils)
+        if not (math.isfinite(checkpoint_every) and 0 < checkpoint_every < until):
+            which = " (the smallest until of the sweep)" if len(untils) > 1 else ""
+            raise ParameterError(f"option '--checkpoint-every' = {checkpoint_every!r} is out of range; allowed: a "
+                                 f"strain interval, 0 < checkpoint_every < until = {until:g}{which}")
+    if not (0 < scheduler_timeout < math.inf):
+        raise ParameterError(f"option '--scheduler-timeout' = {scheduler_timeout!r} is out of range; allowed: > 0 s "
+                             f"(finite)")
     if scheduler is None:
         check_local_inputs(spec, batch, workers)
     t_start = time.perf_counter()

@@ -311,10 +311,15 @@ class SweepSpec:
                 base = base.replace(**{name: ax.pop(name)[0]})
         order = ["delta"] + [f.name for f in dataclasses.fields(Params) if f.name != "delta"]
         axes_t = tuple((k, ax[k]) for k in order if k in ax)
-        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
+            raise ParameterError(f"option '--samples' = {samples!r} must be an integer (>= 1, runs per "
+                                 f"parameter point)")
+        if samples < 1:
             raise ParameterError(f"option '--samples' = {samples!r} is out of range; allowed: an integer >= 1 "
                                  f"(runs per parameter point)")
-        if isinstance(base_seed, bool) or not isinstance(base_seed, (int, np.integer)) or base_seed < 0:
+        if isinstance(base_seed, bool) or not isinstance(base_seed, (int, np.integer)):
+            raise ParameterError(f"option '--base-seed' = {base_seed!r} must be an integer (>= 0)")
+        if base_seed < 0:
             raise ParameterError(f"option '--base-seed' = {base_seed!r} is out of range; allowed: an integer >= 0")
         n_runs = math.prod(len(v) for _, v in axes_t) * int(samples)
         if n_runs > MAX_POINTS:

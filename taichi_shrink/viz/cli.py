@@ -1,6 +1,7 @@
 """``taichi-shrink render``: a picture or a movie of a stored run, from the run file alone.
 
-    taichi-shrink render RUN.h5 --at 0.02 --mode fragments --out F.png [--width W] [--colorbar]
+    taichi-shrink render RUN.h5 --at 0.02 --mode fragments --out F.png [--width W]
+    taichi-shrink render RUN.h5 --at 0.02 --mode strain --out F.png [--width W] [--colorbar]
     taichi-shrink render RUN.h5 --mode cracks --out M.mp4 [--frame-every S] [--fps F] [--width W]
 
 Modes ``fragments``, ``cracks`` and ``lattice`` need only the lattice and ``beams/broken_at``
@@ -9,7 +10,10 @@ mode ``strain`` needs the state (displacements, rotations, beam strains) stored 
 file's snapshots at that strain. A movie has a frame at every multiple of ``frame_every``
 from 0 to the run's final strain, as ``run --movie`` has, and costs the run nothing: the
 crack evolution of any stored run, of every run of a sweep; in mode ``strain`` it has a
-frame at each stored state (``run --snapshot-at``).
+frame at each stored state (``run --snapshot-at``). As ``run --movie`` has, the movie has
+at most one frame per time step of the run (a smaller ``frame_every`` is raised to it, with
+a warning), and one of more than ``MANY_FRAMES`` frames is warned about; one of more than
+:data:`MAX_MOVIE_FRAMES` is refused.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +31,15 @@ from ..lattice import Lattice, voronoi_lattice
 from ..runfile import RunData, check_writable
 
 __all__ = ["add_render_arguments", "cmd_render", "lattice_from_run", "parse_strains",
-           "SNAPSHOT_TOLERANCE"]
+           "SNAPSHOT_TOLERANCE", "MAX_MOVIE_FRAMES"]
 
 log = logging.getLogger(__name__)
+
+#: the most frames a movie of ``render`` may have (final strain / frame_every + 1): 9 hours
+#: of movie at 30 fps, and about 6 hours to draw at L = 80 and 1024 x 1024 pixels; below it,
+#: a movie of more than :data:`~taichi_shrink.viz.movie.MANY_FRAMES` is warned about, as
+#: ``run --movie`` warns
+MAX_MOVIE_FRAMES = 1_000_000
 
 #: a stored snapshot matches --at when their strains differ by at most this, or by at
 #: most the strain increment of one time step (a snapshot is taken at the first step
@@ -42,6 +53,51 @@ def _step_increment(params: dict) -> float:
         return float(params.get("relax_step", 0.0))
     return (float(params.get("strain_rate", 0.0)) * float(params.get("dt", 0.0))
             * max(1.0, float(params.get("elastic_speedup", 1.0))))
+
+
+def _strain_per_step(params: dict) -> float:
+    """The smallest strain increment of one time step (or one relax step) of a run [-]:
+    strain_rate * dt (the elastic fast-forward's larger steps left out), or relax_step;
+    0 where the run file's parameters do not tell."""
+    try:
+        if params.get("protocol") == "relax":
+            inc = float(params.get("relax_step", 0.0))
+        else:
+            inc = float(params.get("strain_rate", 0.0)) * float(params.get("dt", 0.0))
+    except (TypeError, ValueError):
+        return 0.0
+    return inc if math.isfinite(inc) and inc > 0 else 0.0
+
+
+def _movie_strains(run: RunData, every: float, given: float | None) -> np.ndarray:
+    """The strains of the frames of a movie of ``run`` drawn from ``broken_at``: k * every
+    for k = 0, 1, ... up to the run's final strain, as ``run --movie`` has them, and as it
+    does at most one per time step (finer frames would repeat the same picture): an
+    ``every`` below the run's strain per step is raised to it, with a warning. A movie of
+    more than :data:`MAX_MOVIE_FRAMES` frames is refused (``given``: the ``--frame-every``
+    the user gave, None for the default), one of more than MANY_FRAMES warned about."""
+    from .movie import MANY_FRAMES
+    final = float(run.final_strain)
+    step = _strain_per_step(run.params)
+    if step > 0 and every < step * (1 - 1e-9):
+        log.warning("parameter 'frame_every' = %g is less than the strain of one time step of run file %s "
+                    "(%g): its pictures change at most once per step, so the movie has one frame per time "
+                    "step, every %g of strain", every, run.path, step, step)
+        every = step
+    q = final / every
+    n = math.floor(q * (1 + 1e-12)) + 1 if math.isfinite(q) else math.inf
+    if n > MAX_MOVIE_FRAMES:
+        count = f"{n:,}" if n < 1e15 else f"about {q:.3g}"
+        shown = every if given is None else given
+        raise ParameterError(f"option '--frame-every' = {shown!r} gives a movie of {count} frames to the final "
+                             f"strain {final:g} of run file {run.path!r}; allowed: at most {MAX_MOVIE_FRAMES:,} "
+                             f"frames (frame_every >= final strain / {MAX_MOVIE_FRAMES:,} = "
+                             f"{final / MAX_MOVIE_FRAMES:.3g})")
+    if n > MANY_FRAMES:
+        log.warning("parameter 'frame_every' = %g gives a movie of %d frames to strain %g (at most one per time "
+                    "step; ~20 ms each at L = 80 and 1024 x 1024 pixels); the default, the final strain / 200, "
+                    "gives 201", every, n, final)
+    return every * np.arange(n)
 
 
 def parse_strains(text: str, name: str = "snapshot-at") -> tuple[float, ...]:
@@ -80,7 +136,8 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     parser.add_argument("--colorbar", action="store_true",
                         help="append the colour bar of the strain palette (mode strain)")
     parser.add_argument("--frame-every", type=float, default=None, metavar="STRAIN",
-                        help="movie: strain interval between frames (default: the final strain / 200)")
+                        help="movie: strain interval between frames (default: the final strain / 200; at "
+                             "most one frame per time step of the run, and at most 1,000,000 frames)")
     parser.add_argument("--fps", type=float, default=None, help="movie: frames per second (default 30)")
     parser.add_argument("-q", "--quiet", action="store_true", help="movie: no progress bar")
     return parser
@@ -158,6 +215,17 @@ def _snapshot_index(run: RunData, at: float, strains: np.ndarray) -> int:
     return int(np.flatnonzero(ok)[np.argmin(d[ok])])
 
 
+def _check_not_the_run(out: Path, run: str) -> None:
+    """A ParameterError if the picture or movie ``out`` would replace the run file ``run``."""
+    try:
+        same = (os.path.samefile(out, run) if out.exists() and Path(run).exists()
+                else out.resolve() == Path(run).resolve())
+    except (OSError, RuntimeError):
+        same = False
+    if same and str(run):
+        raise ParameterError(f"option '--out' = {str(out)!r} is the run file to draw; give another file name")
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     """Run ``taichi-shrink render``; returns the exit status (0). Errors are raised as
     ParameterError / InputFileError / OutputPathError before anything is written."""
@@ -167,7 +235,11 @@ def cmd_render(args: argparse.Namespace) -> int:
     from .movie import MOVIE_SUFFIXES, write_png
 
     mode = check_mode(args.mode)
+    if not str(args.out):              # Path("") is ".", a name the user never gave
+        raise ParameterError(f"parameter 'out' = '' is empty; give the picture to write, F.png (with --at), or "
+                             f"a movie, {' or '.join('M' + x for x in MOVIE_SUFFIXES)}")
     out = Path(args.out)
+    _check_not_the_run(out, args.run)
     if out.suffix.lower() in MOVIE_SUFFIXES:
         return _render_movie(args, mode, out)
     if out.suffix.lower() != ".png":
@@ -180,6 +252,9 @@ def cmd_render(args: argparse.Namespace) -> int:
     if args.at is None:
         raise ParameterError("option '--at' is missing: give the strain of the picture, --at STRAIN (or "
                              "--out M.mp4 for a movie of the whole run)")
+    if args.colorbar and mode != "strain":
+        raise ParameterError(f"option '--colorbar' is for mode 'strain' (the colour bar of its strain palette); "
+                             f"mode {mode!r} has no palette: leave it out, or give --mode strain")
     check_writable(out, "output image")
     at = float(args.at)
     if not math.isfinite(at) or at < 0:
@@ -245,9 +320,11 @@ def _render_movie(args: argparse.Namespace, mode: str, out: Path) -> int:
         order = np.argsort(strains, kind="stable")
     else:
         final = float(run.final_strain)
+        if not (math.isfinite(final) and final >= 0):
+            raise InputFileError(f"run file {run.path!r} has final strain {final!r}; expected a finite number >= 0")
         every = check_frame_every(final / 200.0 if args.frame_every is None else args.frame_every)
         # the frames of run --movie: k * every for k = 0, 1, ... up to the final strain
-        strains = every * np.arange(math.floor(final / every * (1 + 1e-12)) + 1)
+        strains = _movie_strains(run, every, args.frame_every)
         order = np.arange(len(strains))
     if current() is None:
         init(arch="cpu", threads=0)
