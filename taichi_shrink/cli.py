@@ -15,6 +15,7 @@ import dataclasses
 import importlib
 import logging
 import math
+import re
 import signal
 import sys
 import threading
@@ -343,8 +344,18 @@ _SUBCOMMANDS = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser that takes ``-1e-6``, ``-2E3`` and ``-inf`` as values (of options
+    such as ``--dt``), as it takes ``-1`` and ``-0.5``, so that the parameter's range check
+    names the value, instead of argparse calling the option's argument missing."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-inf$")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="taichi-shrink",
         description="Shrinkage-induced cracking and fragmentation of a thin brittle layer on a substrate "
                     "(discrete element model, MODEL.md). Options of 'run' are the model parameters; "

@@ -297,3 +297,16 @@ def test_demo_removes_the_folders_it_made_when_a_path_check_fails(ti_f64, tmp_pa
     fails(["demo", "--L", "6", "--until", "0.005", "-q", "--out-dir", "kept/od/a",
            "--movie", "/proc/x.mp4"], capsys, "movie file '/proc/x.mp4' cannot be written")
     assert [p.name for p in tmp_path.iterdir()] == ["kept"] and list((tmp_path / "kept").iterdir()) == []
+
+
+@pytest.mark.parametrize("value, words", [("-1e-6", "= -1e-06 is out of range; allowed: 0 < dt"),
+                                          ("-2E3", "= -2000.0 is out of range"),
+                                          ("-inf", "= -inf must be finite")])
+def test_a_negative_number_in_exponent_form_is_a_value(tmp_path, capsys, value, words):
+    """--dt -1e-6 is the value -1e-6, refused by the range check, not an option that
+    leaves --dt without its argument."""
+    out = tmp_path / "r.h5"
+    assert main(["run", "--dt", value, "--out", str(out), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("taichi-shrink: error: parameter 'dt'") and words in err, err
+    assert not out.exists()
