@@ -176,6 +176,12 @@ def checkpoint_path(out: Path) -> Path:
     return out.with_name(out.name + ".checkpoint.npz")
 
 
+#: a run that would write more checkpoints than this is warned about (each writes the whole
+#: state: ~1 MB at L = 80), and told that FEW_CHECKPOINTS are plenty
+MANY_CHECKPOINTS = 1000
+FEW_CHECKPOINTS = 100
+
+
 def _check_checkpoint(args, params: Params, out: Path) -> Path | None:
     """The checkpoint file of ``run``, checked: None without ``--checkpoint-every`` (a
     checkpoint left by an earlier run is warned about); the run resumes from it where it
@@ -190,6 +196,10 @@ def _check_checkpoint(args, params: Params, out: Path) -> Path | None:
     if not (math.isfinite(every) and 0 < every < params.until):
         raise ParameterError(f"option '--checkpoint-every' = {every!r} is out of range; allowed: a strain "
                              f"interval, 0 < checkpoint_every < until = {params.until:g}")
+    if params.until / every > MANY_CHECKPOINTS:
+        log.warning("option '--checkpoint-every' = %g writes about %d checkpoints to until = %g, the whole state "
+                    "each time: the run slows down; %d is plenty (--checkpoint-every %g)", every,
+                    round(params.until / every), params.until, FEW_CHECKPOINTS, params.until / FEW_CHECKPOINTS)
     if path.exists():                  # beside the run file, whose folder check_run_path tried
         from .simulation import Simulation
         strain = Simulation.checkpoint_strain(path)

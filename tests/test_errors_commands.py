@@ -310,3 +310,17 @@ def test_a_negative_number_in_exponent_form_is_a_value(tmp_path, capsys, value, 
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("taichi-shrink: error: parameter 'dt'") and words in err, err
     assert not out.exists()
+
+
+def test_a_checkpoint_interval_that_writes_thousands_is_warned_about(tmp_path, caplog):
+    """--checkpoint-every 1e-6 to until 0.002 would write ~2000 checkpoints: a warning
+    that says how many and suggests an interval; the run still runs and its file is
+    written."""
+    import logging
+    out = tmp_path / "r.h5"
+    with caplog.at_level(logging.WARNING, logger="taichi_shrink"):
+        assert main(["run", "--L", "6", "--until", "0.002", "--threads", "1", "--checkpoint-every", "1e-6",
+                     "--out", str(out), "-q"]) == 0
+    text = " ".join(r.getMessage() for r in caplog.records)
+    assert "writes about 2000 checkpoints" in text and "--checkpoint-every 2e-05" in text, text
+    assert out.exists()
