@@ -112,6 +112,9 @@ def params_from_args(args: argparse.Namespace, outputs: Sequence[str] = ()) -> P
     for key, default in OUTPUT_DEFAULTS.items():
         if hasattr(args, key) and getattr(args, key) is None:
             setattr(args, key, default)
+    if values.get("seeds") is not None and "a" in values:
+        log.warning("parameter 'a' = %s has no effect with a seeds file (%s): the lattice is the file's seeds "
+                    "(the seed still draws the beams' thresholds)", values["a"], values["seeds"])
     # a refused value of the file is named with the file
     return build_params(values, config_sources(config, from_file - given.keys()) if config is not None else {})
 

@@ -324,3 +324,23 @@ def test_a_checkpoint_interval_that_writes_thousands_is_warned_about(tmp_path, c
     text = " ".join(r.getMessage() for r in caplog.records)
     assert "writes about 2000 checkpoints" in text and "--checkpoint-every 2e-05" in text, text
     assert out.exists()
+
+
+def test_structural_disorder_given_with_a_seeds_file_is_warned_about(tmp_path, caplog):
+    """--a with --seeds changes nothing (the lattice is the file's): a warning says so."""
+    import logging
+
+    import numpy as np
+    seeds = tmp_path / "s.npy"
+    g = (np.arange(6) + 0.5)
+    np.save(seeds, np.stack(np.meshgrid(g, g), -1).reshape(-1, 2) + 0.01 * np.sin(np.arange(72)).reshape(36, 2))
+    out = tmp_path / "r.h5"
+    with caplog.at_level(logging.WARNING, logger="taichi_shrink"):
+        assert main(["run", "--L", "6", "--until", "0.001", "--threads", "1", "--seeds", str(seeds), "--a", "0.3",
+                     "--out", str(out), "-q"]) == 0
+    assert any("parameter 'a' = 0.3 has no effect with a seeds file" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="taichi_shrink"):
+        assert main(["run", "--L", "6", "--until", "0.001", "--threads", "1", "--seeds", str(seeds),
+                     "--out", str(out), "-q"]) == 0
+    assert not any("has no effect" in r.getMessage() for r in caplog.records)
