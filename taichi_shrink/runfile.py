@@ -186,6 +186,10 @@ _SHAPES = {"lattice": {"seeds": ("N", 2), "area": ("N",), "centroid": ("N", 2), 
                      "theta_th": ("B",), "broken_at": ("B",), "broken_step": ("B",)},
            "snapshots": {"strain": ("S",), "displacement": ("S", "N", 2), "rotation": ("S", "N"),
                          "beam_strain": ("S", "B")}}
+#: the datasets a run file holds only finite numbers in (``beams/broken_at`` is NaN for
+#: the intact beams)
+_FINITE = ("lattice/seeds", "lattice/area", "lattice/centroid", "lattice/mass", "lattice/verts",
+           "beams/l0", "beams/eps_th", "beams/theta_th")
 #: the dataset whose length sets each size, and what the size counts
 _SIZES = {"N": ("lattice/area", "polygon"), "B": ("beams/i", "beam"), "S": ("snapshots/strain", "snapshot")}
 
@@ -284,4 +288,11 @@ def read_run(path: str | Path, *, snapshots: bool = True) -> RunData:
                 path=str(p))
         except (OSError, KeyError, ValueError) as exc:
             raise InputFileError(f"run file {str(p)!r} cannot be read: {exc}") from None
+    for name in _FINITE:
+        group, key = name.split("/")
+        values = (out.lattice if group == "lattice" else out.beams).get(key)
+        if values is not None and values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+            raise InputFileError(f"run file {str(p)!r} has non-finite values in dataset {name} "
+                                 f"({int(np.size(values) - np.isfinite(values).sum())} of {np.size(values)}); a "
+                                 f"run file written by taichi-shrink has none there: the file is damaged")
     return out

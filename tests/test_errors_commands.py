@@ -344,3 +344,33 @@ def test_structural_disorder_given_with_a_seeds_file_is_warned_about(tmp_path, c
         assert main(["run", "--L", "6", "--until", "0.001", "--threads", "1", "--seeds", str(seeds),
                      "--out", str(out), "-q"]) == 0
     assert not any("has no effect" in r.getMessage() for r in caplog.records)
+
+
+def test_analyze_refuses_a_run_file_given_twice(run_path, tmp_path, capsys, monkeypatch):
+    """The same run file twice, under one name or under two (a link): its rows would count
+    twice; and a strain given twice."""
+    link = tmp_path / "again.h5"
+    link.symlink_to(run_path)
+    out = tmp_path / "s.csv"
+    fails(["analyze", "-q", run_path, run_path, "--grid", "3", "--out", out], capsys,
+          f"run file {str(run_path)!r} is given twice", "give each run file once")
+    fails(["analyze", "-q", run_path, link, "--grid", "3", "--out", out], capsys,
+          f"as {str(run_path)!r} and as {str(link)!r}")
+    fails(["analyze", "-q", run_path, "--strains", "0.001,0.002,0.001", "--out", out], capsys,
+          "parameter 'strains' = '0.001,0.002,0.001' gives a strain twice")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("dataset", ["lattice/verts", "lattice/area", "lattice/seeds"])
+def test_a_run_file_with_non_finite_geometry_is_refused(run_path, tmp_path, capsys, dataset):
+    """NaN where a run file never has one (vertices, areas, seeds) is a damaged file:
+    analyze and render say so instead of drawing or counting it."""
+    bad = copy_run(run_path, tmp_path / "bad.h5")
+    with h5py.File(bad, "a") as f:
+        values = f[dataset][()]
+        values.flat[1] = np.nan
+        f[dataset][...] = values
+    for argv in (["analyze", "-q", bad, "--grid", "3", "--out", tmp_path / "s.csv"],
+                 ["render", bad, "--at", "0.001", "--mode", "cracks", "--out", tmp_path / "f.png"]):
+        fails(argv, capsys, f"run file {str(bad)!r} has non-finite values in dataset {dataset}", "damaged")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.h5"]

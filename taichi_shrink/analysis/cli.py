@@ -96,6 +96,9 @@ def parse_strains(text: str) -> np.ndarray:
     if len(vals) == 0 or not np.all(np.isfinite(vals)):
         raise ParameterError(f"parameter 'strains' = {text!r} must be a comma-separated list of "
                              f"finite numbers, e.g. 0.01,0.02,0.03")
+    if len(np.unique(vals)) < len(vals):
+        raise ParameterError(f"parameter 'strains' = {text!r} gives a strain twice; allowed: a "
+                             f"comma-separated list of distinct finite numbers")
     return vals
 
 
@@ -124,6 +127,28 @@ def check_not_an_input(out: str | os.PathLike, runs: Sequence[str | os.PathLike]
         if same:
             raise ParameterError(f"option '--out' = {str(out)!r} is one of the run files to analyse "
                                  f"({str(run)!r}); give another file name")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` name one file (a link too), or one path where either is missing."""
+    try:
+        return os.path.samefile(a, b) if a.exists() and b.exists() else a.resolve() == b.resolve()
+    except (OSError, RuntimeError):
+        return False
+
+
+def check_distinct(runs: Sequence[str | os.PathLike]) -> None:
+    """A :class:`ParameterError` if one run file is given twice (under one name or two, as
+    overlapping shell patterns give it): its rows would count twice in every average."""
+    seen: list[tuple[Path, str]] = []
+    for run in runs:
+        p = Path(run)
+        for q, name in seen:
+            if _same_file(p, q):
+                twice = f"as {name!r} and as {str(run)!r}" if name != str(run) else f"as {name!r} both times"
+                raise ParameterError(f"run file {str(run)!r} is given twice ({twice}); its rows would count "
+                                     f"twice: give each run file once")
+        seen.append((p, str(run)))
 
 
 def _out_format(out: str | os.PathLike) -> str:
@@ -228,6 +253,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if any(not str(r) for r in args.runs):       # Path("") is ".", a name the user never gave
         raise InputFileError("run file name '' is empty; give the run files to analyse, RUN.h5 ...")
     check_not_an_input(args.out, args.runs)
+    check_distinct(args.runs)
     _out_format(args.out)
     check_writable(args.out, "output table")
     include_boundary = bool(getattr(args, "include_boundary", False))
