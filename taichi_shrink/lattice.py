@@ -400,6 +400,9 @@ def check_memory(L: int, samples: int = 1) -> None:
 def build_lattice(params: Params) -> Lattice:
     """The lattice of a run: the user's seeds file if ``params.seeds`` is set, else the
     random lattice of (L, a) drawn from ``params.seed``."""
+    if not isinstance(params, Params):
+        raise ParameterError(f"parameter 'params' = {params!r:.200} must be a taichi_shrink.Params (from a dict "
+                             f"of values: Params(**values))")
     check_memory(params.L)
     if params.seeds is not None:
         pts = load_seeds(params.seeds, params.L)

@@ -23,8 +23,8 @@ from typing import Any, Mapping, Sequence
 
 from .errors import ParameterError
 
-__all__ = ["Params", "load_params", "build_params", "config_sources", "PARAM_DOCS", "MAX_THREADS",
-           "EDGE_TOL_MAX"]
+__all__ = ["Params", "load_params", "build_params", "config_sources", "check_path", "PARAM_DOCS",
+           "MAX_THREADS", "EDGE_TOL_MAX"]
 
 
 def _affinity_cores() -> int:
@@ -179,6 +179,23 @@ class Params:
 
 PARAM_DOCS: dict[str, dict[str, Any]] = {f.name: dict(f.metadata) for f in fields(Params)}
 _FIELDS = {f.name: f for f in fields(Params)}
+_dataclass_init = Params.__init__
+
+
+def _params_init(self, *args: Any, **kwargs: Any) -> None:
+    """``Params(**values)``: keywords only, each a known parameter (a ParameterError
+    naming the unknown ones, as a config file's unknown keys get), checked by
+    ``__post_init__``."""
+    if args:
+        raise ParameterError(f"Params takes its parameters as keywords, Params(L=80, delta=0.3), or from a "
+                             f"dict, Params(**values); got {len(args)} positional argument"
+                             f"{'s' if len(args) > 1 else ''} ({', '.join(repr(a) for a in args)[:200]})")
+    _refuse_unknown(kwargs, "parameter")
+    _dataclass_init(self, **kwargs)
+
+
+_params_init.__signature__ = __import__("inspect").signature(_dataclass_init)
+Params.__init__ = _params_init
 
 
 def _refuse_unknown(keys, what: str, source: str = "", also: Sequence[str] = ()) -> None:
@@ -248,10 +265,18 @@ def _check(f: dataclasses.Field, value: Any) -> Any:
     return value
 
 
+def check_path(value: Any, name: str, what: str = "a file path") -> Path:
+    """``value`` as a Path where it is one (a str or an os.PathLike), else a ParameterError
+    naming the argument ``name`` and the value."""
+    if isinstance(value, bool) or not isinstance(value, (str, os.PathLike)):
+        raise ParameterError(f"parameter {name!r} = {value!r} must be {what} (a str or a pathlib.Path)")
+    return Path(value)
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML file; top-level keys with ``-`` spelled ``_`` (keys not checked). A key
     given twice in the two spellings (``strain-rate`` and ``strain_rate``) is refused."""
-    p = Path(path)
+    p = check_path(path, "config")
     try:
         raw = p.read_bytes()
     except OSError as exc:
@@ -279,7 +304,7 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 def read_toml(path: str | Path, extra: Sequence[str] = ()) -> dict[str, Any]:
     """Read a TOML config file into a dict of parameter values (keys checked); the keys
     named in ``extra`` (a command's other options) are allowed too and returned with them."""
-    p = Path(path)
+    p = check_path(path, "config")
     data = load_toml(p)
     for k, v in data.items():
         if isinstance(v, dict) and k not in extra:

@@ -140,6 +140,9 @@ RUN_SUFFIXES = (".h5", ".hdf5")
 def check_run_name(path: str | Path) -> Path:
     """A run file's name, checked without touching the file system: not empty, and an
     HDF5 name (``.h5`` or ``.hdf5``); raises ParameterError naming it."""
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
+        raise ParameterError(f"parameter 'out' = {path!r} must be a run file's path (a str or a pathlib.Path), "
+                             f"a name ending in {' or '.join(RUN_SUFFIXES)}")
     if not str(path):       # Path("") is ".", a name the user never gave
         raise ParameterError(f"parameter 'out' = '' is empty; give the run file to write, a name ending in "
                              f"{' or '.join(RUN_SUFFIXES)}")
@@ -250,6 +253,8 @@ def read_run(path: str | Path, *, snapshots: bool = True) -> RunData:
     """Read a run file; raise :class:`InputFileError` naming the file if it is missing (or
     a directory), truncated, of a format version this package does not read (a newer
     one), incomplete, lacks a required dataset or holds one of the wrong shape."""
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
+        raise ParameterError(f"parameter 'path' = {path!r} must be a run file's path (a str or a pathlib.Path)")
     if not str(path):       # Path("") is ".", a name the user never gave
         raise InputFileError("run file name '' is empty; give a run file (RUN.h5)")
     p = Path(path)

@@ -19,7 +19,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import numbers
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
@@ -163,6 +165,59 @@ def stable_omega_dt(integrator: str, gamma_dt: float) -> tuple[float, str]:
     return 0.5, "the Gear integrator needs <~ 0.3 of the highest frequency, i.e. omega_max*dt <~ 0.5"
 
 
+def _param_list(params: Any) -> list[Params]:
+    """The samples of a batch: one Params, or a sequence of them; a ParameterError for
+    anything else (a dict, None, a number), naming it."""
+    if isinstance(params, Params):
+        return [params]
+    if isinstance(params, (str, bytes, Mapping)) or not isinstance(params, Iterable):
+        raise ParameterError(f"parameter 'params' = {params!r:.200} must be a taichi_shrink.Params or a list of "
+                             f"them (from a dict of values: Params(**values))")
+    plist = list(params)
+    for k, p in enumerate(plist):
+        if not isinstance(p, Params):
+            raise ParameterError(f"parameter 'params' holds {p!r:.200} at position {k}; each sample must be a "
+                                 f"taichi_shrink.Params (from a dict of values: Params(**values))")
+    return plist
+
+
+def _strain_list(values: Any, name: str) -> list[float]:
+    """``values`` (a sequence of strains) as floats; a ParameterError naming ``name`` for a
+    single number, a string or anything not a list of numbers."""
+    if isinstance(values, (str, bytes, numbers.Number)) or not isinstance(values, Iterable):
+        raise ParameterError(f"parameter {name!r} = {values!r:.200} must be a list of strains, e.g. [0.01, 0.02]")
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, numbers.Real):
+            raise ParameterError(f"parameter {name!r} holds {v!r:.100}; each strain must be a number")
+        out.append(float(v))
+    return out
+
+
+def _check_run_options(until: float, snapshot_at: Any, observers: Any, checkpoint: Any,
+                       checkpoint_every: Any) -> list[float]:
+    """The options of :meth:`Simulation.run`, checked (a ParameterError naming the first
+    bad one); returns the snapshot strains, sorted."""
+    if not (0 < until <= 0.5):
+        raise ParameterError(f"parameter 'until' = {until!r} is out of range; allowed: 0 < until <= 0.5")
+    snaps = sorted(_strain_list(snapshot_at, "snapshot_at"))
+    for x in snaps:
+        if not (0 <= x <= until):
+            raise ParameterError(f"snapshot strain {x:g} is outside the run; allowed: 0 <= strain <= until = {until:g}")
+    if isinstance(observers, (str, bytes)) or not isinstance(observers, Iterable):
+        raise ParameterError(f"parameter 'observers' = {observers!r:.200} must be a list of observers "
+                             f"(objects with next_strain, update and close: simulation.Observer)")
+    if checkpoint_every is not None and checkpoint is None:
+        raise ParameterError(f"parameter 'checkpoint_every' = {checkpoint_every!r} needs a checkpoint file: "
+                             f"give checkpoint=PATH too")
+    if checkpoint_every is not None and (isinstance(checkpoint_every, bool)
+                                         or not isinstance(checkpoint_every, numbers.Real)
+                                         or not 0 < checkpoint_every < until):
+        raise ParameterError(f"parameter 'checkpoint_every' = {checkpoint_every!r} is out of range; allowed: a "
+                             f"strain interval, 0 < checkpoint_every < until = {until:g}")
+    return snaps
+
+
 class Simulation:
     """A batch of samples ready to run.
 
@@ -182,7 +237,7 @@ class Simulation:
     def __init__(self, params: Params | Sequence[Params], lattices: Sequence[Lattice] | None = None,
                  *, serial: bool | None = None, team: int | None = None,
                  engine: Engine | None = None) -> None:
-        plist = [params] if isinstance(params, Params) else list(params)
+        plist = _param_list(params)
         if not plist:
             raise ParameterError("a batch needs at least one sample")
         if lattices is None:
@@ -292,14 +347,7 @@ class Simulation:
         """
         p0 = self.params[0]
         until = p0.until if until is None else float(until)
-        if not (0 < until <= 0.5):
-            raise ParameterError(f"parameter 'until' = {until!r} is out of range; allowed: 0 < until <= 0.5")
-        snaps = sorted(float(x) for x in snapshot_at)
-        for x in snaps:
-            if not (0 <= x <= until):
-                raise ParameterError(f"snapshot strain {x:g} is outside the run; allowed: 0 <= strain <= until = {until:g}")
-        if checkpoint_every is not None and not checkpoint_every > 0:
-            raise ParameterError(f"option 'checkpoint_every' = {checkpoint_every!r} must be a positive strain interval")
+        snaps = _check_run_options(until, snapshot_at, observers, checkpoint, checkpoint_every)
         self._until = until
         self._observers = list(observers)
         self._ckpt = Path(checkpoint) if checkpoint is not None else None
@@ -612,6 +660,9 @@ def simulate_batch(params: Sequence[Params], outs: Sequence[str | Path | None] |
     The batch runs on the engine of an earlier call where it fits (same field shapes and
     numerics, same Taichi runtime), else on a new one; the result is the same.
     """
+    params = _param_list(params)
+    if params:          # before a lattice is built or Taichi starts
+        _check_run_options(params[0].until, snapshot_at, observers, checkpoint, checkpoint_every)
     outs = list(outs) if outs is not None else [None] * len(params)
     if len(outs) != len(params):
         raise ParameterError(f"{len(params)} samples but {len(outs)} output files")
@@ -641,6 +692,9 @@ def simulate(params: Params, out: str | Path | None = None, *, observers: Iterab
              checkpoint_every: float | None = None, resume: bool = False,
              team: int | None = None) -> RunResult:
     """Run one sample (a batch of one) and write its run file to ``out`` (if given)."""
+    if not isinstance(params, Params):
+        raise ParameterError(f"parameter 'params' = {params!r:.200} must be a taichi_shrink.Params (from a dict "
+                             f"of values: Params(**values); several samples: simulate_batch)")
     return simulate_batch([params], [out], observers=observers, snapshot_at=snapshot_at,
                           progress=progress, serial=serial, checkpoint=checkpoint,
                           checkpoint_every=checkpoint_every, resume=resume, team=team)[0]

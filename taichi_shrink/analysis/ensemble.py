@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from .history import FragmentHistory
-from .network import NotComputedError, RunLike, strain_grid
+from .network import NotComputedError, RunLike, check_flag, check_strain_list, run_list, strain_grid
 
 __all__ = ["Ensemble", "EnsembleGroup", "DEFAULT_IGNORE", "mean_sem"]
 
@@ -206,16 +206,17 @@ class Ensemble:
         if strains is None:
             strain_grid(1.0, grid)
         self.grid = grid
-        self.strains = None if strains is None else np.asarray(strains, dtype=float)
-        self.include_boundary = bool(include_boundary)
-        self.ignore = frozenset(ignore)
+        self.strains = None if strains is None else check_strain_list(strains)
+        self.include_boundary = check_flag("include_boundary", include_boundary)
+        self.ignore = _names("ignore", ignore)
         self._groups: list[EnsembleGroup] | None = None
 
     def compute(self, runs: Iterable[RunLike], progress: bool = False) -> "Ensemble":
         """Read every run, group, and evaluate; returns self. ``progress``: a progress bar
-        on stderr while the runs are read (where there are several)."""
+        on stderr while the runs are read (where there are several). ``runs``: a list
+        of run files (or RunData, BeamNetwork); a single one is an ensemble of one."""
         from ..progress import counting
-        runs = list(runs)
+        runs = run_list(runs, "an ensemble")
         hist = []
         with counting("run files", len(runs), progress and len(runs) > 1) as done:
             for r in runs:
@@ -300,6 +301,22 @@ class Ensemble:
         keep = d > 0
         err = s["M_av_max_sem"][keep]
         return fit_gamma(d[keep], s["M_av_max"][keep], err if np.all(np.isfinite(err) & (err > 0)) else None)
+
+
+def _names(name: str, value: Any) -> frozenset[str]:
+    """An iterable of parameter names as a frozenset; a lone string (whose letters would be
+    taken as names) or anything else is refused with a :class:`ParameterError`."""
+    try:
+        if isinstance(value, (str, bytes)):
+            raise TypeError
+        names = frozenset(value)
+    except TypeError:
+        raise ParameterError(f"parameter {name!r} = {value!r} is not allowed; allowed: a list or set of "
+                             f"parameter names, e.g. {{'seed', 'until'}}") from None
+    odd = [v for v in names if not isinstance(v, str)]
+    if odd:
+        raise ParameterError(f"parameter {name!r} holds {odd[0]!r}; allowed: parameter names (strings)")
+    return names
 
 
 def _same(a: Any, b: Any) -> bool:

@@ -39,10 +39,37 @@ __all__ = ["LogNormalFit", "CutoffPowerLawFit", "LikelihoodComparison", "GammaFi
 
 # ------------------------------------------------------------------ data checks
 def _positive_sample(masses: Any, name: str = "masses") -> np.ndarray:
-    x = np.asarray(masses, dtype=float).ravel()
+    try:
+        x = np.asarray(masses, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ParameterError(f"parameter {name!r} must hold finite positive values, got {masses!r}") from None
     if not np.all(np.isfinite(x)) or (len(x) and x.min() <= 0):
         raise ParameterError(f"parameter {name!r} must hold finite positive values")
     return x
+
+
+def _count(name: str, value: Any, lo: int = 0) -> int:
+    """An integer >= ``lo`` (bootstrap resamples, sample sizes); bools and floats refused."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ParameterError(f"parameter {name!r} = {value!r} is out of range; allowed: an integer >= {lo}")
+    return int(value)
+
+
+def _seed(seed: Any) -> int:
+    return _count("seed", seed, 0)
+
+
+def _finite(name: str, value: Any, *, positive: bool = False) -> float:
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if not ok or not math.isfinite(value) or (positive and not value > 0):
+        raise ParameterError(f"parameter {name!r} = {value!r} is out of range; allowed: a finite number"
+                             f"{' > 0' if positive else ''}")
+    return float(value)
+
+
+def _distinct(t: np.ndarray, what: str) -> None:
+    if len(t) and t.min() == t.max():
+        raise ParameterError(f"all {len(t)} values fitted equal {t[0]:g}; {what} needs at least 2 different values")
 
 
 def _tail(x: np.ndarray, xmin: float | str | None) -> tuple[np.ndarray, float]:
@@ -53,7 +80,11 @@ def _tail(x: np.ndarray, xmin: float | str | None) -> tuple[np.ndarray, float]:
     elif isinstance(xmin, str):
         if xmin != "clauset":
             raise ParameterError(f"parameter 'xmin' = {xmin!r} is not allowed; give a number, None or 'clauset'")
+        if len(x) < 10:
+            raise ParameterError(f"only {len(x)} values given; xmin = 'clauset' and a fit need at least 10")
         xmin = clauset_xmin(x)
+    elif isinstance(xmin, (bool, np.bool_)) or not isinstance(xmin, (int, float, np.integer, np.floating)):
+        raise ParameterError(f"parameter 'xmin' = {xmin!r} is not allowed; give a number, None or 'clauset'")
     xmin = float(xmin)
     if not (xmin > 0 and np.isfinite(xmin)):
         raise ParameterError(f"parameter 'xmin' = {xmin!r} is out of range; allowed: xmin > 0")
@@ -188,15 +219,18 @@ def fit_lognormal(masses: Any, xmin: float | str | None = None, *, n_bootstrap: 
         log-normal truncated below xmin (errors from ``n_bootstrap`` resamples).
     """
     x = _positive_sample(masses)
+    n_bootstrap, seed = _count("n_bootstrap", n_bootstrap), _seed(seed)
     if xmin is None:
         if len(x) < 2:
             raise ParameterError("a log-normal fit needs at least 2 values")
+        _distinct(x, "a log-normal fit")
         shape, _loc, scale = stats.lognorm.fit(x, floc=0)
         mu, sig, n = float(np.log(scale)), float(shape), len(x)
         ll = float(np.sum(stats.lognorm.logpdf(x, shape, scale=scale)))
         return LogNormalFit(mu=mu, sigma=sig, mu_err=sig / math.sqrt(n),
                             sigma_err=sig / math.sqrt(2 * n), n=n, xmin=None, loglikelihood=ll)
     t, xm = _tail(x, xmin)
+    _distinct(t, "a log-normal fit")
     y = np.log(t)
     n, lx = len(t), math.log(xm)
     start = (float(y.mean()), math.log(max(float(y.std()), 1e-3)))
@@ -206,7 +240,7 @@ def fit_lognormal(masses: Any, xmin: float | str | None = None, *, n_bootstrap: 
     for _ in range(int(n_bootstrap)):
         yb = y[rng.integers(0, n, n)]
         boots.append(_fit_trunc_lognormal(n, yb.sum(), (yb * yb).sum(), lx, (mu, math.log(sig)))[:2])
-    b = np.array(boots) if boots else np.full((2, 2), np.nan)
+    b = np.array(boots) if len(boots) > 1 else np.full((2, 2), np.nan)   # < 2 resamples: NaN errors
     return LogNormalFit(mu=mu, sigma=sig, mu_err=float(np.std(b[:, 0], ddof=1)),
                         sigma_err=float(np.std(b[:, 1], ddof=1)), n=n, xmin=xm, loglikelihood=ll)
 
@@ -272,7 +306,9 @@ def fit_cutoff_powerlaw(masses: Any, xmin: float | str | None = None, *, n_boots
     seed : random seed of the resampling.
     """
     x = _positive_sample(masses)
+    n_bootstrap, seed = _count("n_bootstrap", n_bootstrap), _seed(seed)
     t, xm = _tail(x, xmin)
+    _distinct(t, "a cutoff power-law fit")
     n = len(t)
     logt = np.log(t)
     mlog, mx = float(logt.mean()), float(t.mean())
@@ -301,6 +337,12 @@ def sample_cutoff_powerlaw(n: int, tau: float, m_c: float, xmin: float = 1.0,
     """``n`` exact random values of p(m) ∝ m^−τ e^(−m/m_c), m ≥ xmin, by rejection
     (a pure power law proposal thinned by e^(−(m−xmin)/m_c) for τ > 1, an exponential
     proposal thinned by (m/xmin)^−τ otherwise)."""
+    n = _count("n", n)
+    tau = _finite("tau", tau)
+    m_c = _finite("m_c", m_c, positive=True)
+    xmin = _finite("xmin", xmin, positive=True)
+    if n == 0:
+        return np.zeros(0)
     rng = np.random.default_rng() if rng is None else rng
     out, have = [], 0
     while have < n:
@@ -344,6 +386,11 @@ def compare_cutoff_powerlaw_lognormal(masses: Any, xmin: float | str | None = No
     maximum likelihood, both truncated at xmin) to the values m ≥ xmin."""
     import powerlaw  # lazily: slow import
     x = _positive_sample(masses)
+    if not (isinstance(significance, (int, float, np.integer, np.floating))
+            and not isinstance(significance, (bool, np.bool_)) and 0 < significance < 1):
+        raise ParameterError(f"parameter 'significance' = {significance!r} is out of range; allowed: "
+                             f"0 < significance < 1")
+    n_bootstrap, seed = _count("n_bootstrap", n_bootstrap), _seed(seed)
     t, xm = _tail(x, xmin)
     cpl = fit_cutoff_powerlaw(t, xm, n_bootstrap=n_bootstrap, seed=seed)
     ln = fit_lognormal(t, xm, n_bootstrap=n_bootstrap, seed=seed)
@@ -385,8 +432,11 @@ def fit_gamma(delta: Any, M_max: Any, M_max_err: Any = None) -> GammaFit:
         parameter errors are absolute; not given: unweighted, errors scaled by the scatter
         (needs n ≥ 3).
     """
-    d = np.asarray(delta, dtype=float).ravel()
-    m = np.asarray(M_max, dtype=float).ravel()
+    try:
+        d = np.asarray(delta, dtype=float).ravel()
+        m = np.asarray(M_max, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ParameterError(f"parameters 'delta' = {delta!r} and 'M_max' = {M_max!r} must hold numbers") from None
     if d.shape != m.shape:
         raise ParameterError(f"'delta' and 'M_max' must have the same length, got {d.shape} and {m.shape}")
     if not (np.all(np.isfinite(d)) and np.all(d > 0)):
@@ -395,7 +445,11 @@ def fit_gamma(delta: Any, M_max: Any, M_max_err: Any = None) -> GammaFit:
         raise ParameterError("parameter 'M_max' must hold finite values > 0")
     x, y = np.log(d), np.log(m)
     if M_max_err is not None:
-        e = np.asarray(M_max_err, dtype=float).ravel()
+        try:
+            e = np.asarray(M_max_err, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise ParameterError(f"parameter 'M_max_err' = {M_max_err!r} must hold one finite value > 0 "
+                                 f"per point") from None
         if e.shape != m.shape or not (np.all(np.isfinite(e)) and np.all(e > 0)):
             raise ParameterError("parameter 'M_max_err' must hold one finite value > 0 per point")
         sig, absolute = e / m, True

@@ -25,7 +25,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..errors import ParameterError
-from .network import BeamNetwork, NotComputedError, RunLike
+from .network import BeamNetwork, NotComputedError, RunLike, check_flag
 
 __all__ = ["Fragments", "moments_without_largest", "fragment_labels"]
 
@@ -91,7 +91,7 @@ class Fragments:
     """
 
     def __init__(self, include_boundary: bool = False) -> None:
-        self.include_boundary = bool(include_boundary)
+        self.include_boundary = check_flag("include_boundary", include_boundary)
         self._res: dict | None = None
 
     def __repr__(self) -> str:

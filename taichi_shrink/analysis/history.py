@@ -27,7 +27,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .network import BeamNetwork, NotComputedError, RunLike
+from .network import BeamNetwork, NotComputedError, RunLike, check_flag
 
 __all__ = ["FragmentHistory", "FragmentStats"]
 
@@ -83,7 +83,7 @@ class FragmentHistory:
     """
 
     def __init__(self, include_boundary: bool = False) -> None:
-        self.include_boundary = bool(include_boundary)
+        self.include_boundary = check_flag("include_boundary", include_boundary)
         self._net: BeamNetwork | None = None
 
     def __repr__(self) -> str:

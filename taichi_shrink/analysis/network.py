@@ -25,11 +25,12 @@ from typing import Any, Union
 
 import numpy as np
 
-from ..errors import InputFileError, ParameterError
+from ..errors import InputFileError, ParameterError, TaichiShrinkError
 from ..runfile import RunData, read_run
 
 __all__ = ["BeamNetwork", "RunLike", "NotComputedError", "strain_grid", "as_network",
-           "STRAIN_SLACK"]
+           "STRAIN_SLACK", "check_flag", "as_strain_array", "check_strain_list", "is_runlike",
+           "run_list"]
 
 #: relative slack allowed above the final strain of a run
 STRAIN_SLACK = 1e-9
@@ -37,8 +38,63 @@ STRAIN_SLACK = 1e-9
 IN_MEMORY = "<in-memory run>"
 
 
-class NotComputedError(RuntimeError):
+class NotComputedError(TaichiShrinkError, RuntimeError):
     """A result of a compute object was read before its ``compute`` was called."""
+
+
+def check_flag(name: str, value: Any) -> bool:
+    """``value`` as a bool; raise :class:`ParameterError` unless it is True/False (or 0/1)."""
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, (int, np.integer)) and value in (0, 1)):
+        return bool(value)
+    raise ParameterError(f"parameter {name!r} = {value!r} is not allowed; allowed: True or False")
+
+
+def as_strain_array(strains: Any, name: str = "strain") -> np.ndarray:
+    """``strains`` (a number or a 1-d list of numbers) as a 1-d float array; raise
+    :class:`ParameterError` naming ``name`` if it is not numeric or not 1-d."""
+    bad = strains is None or isinstance(strains, bytes) or np.iscomplexobj(strains)
+    if not bad:
+        try:
+            s = np.atleast_1d(np.asarray(strains, dtype=float))
+        except (TypeError, ValueError):
+            bad = True
+    if bad:
+        raise ParameterError(f"parameter {name!r} = {strains!r} is not a number; allowed: a strain "
+                             f"(a number >= 0) or a 1-d list of strains")
+    if s.ndim != 1:
+        raise ParameterError(f"parameter {name!r} must be a number or a 1-d list of numbers, got shape {s.shape}")
+    return s
+
+
+def check_strain_list(strains: Any, name: str = "strains") -> np.ndarray:
+    """Explicit strains given to a compute object: a non-empty 1-d list of finite numbers
+    >= 0 (the upper bound, each run's final strain, is checked when a run is read)."""
+    s = as_strain_array(strains, name)
+    if len(s) == 0:
+        raise ParameterError(f"parameter {name!r} = {strains!r} is empty; allowed: one or more "
+                             f"strains >= 0")
+    bad = ~np.isfinite(s) | (s < 0.0)
+    if bad.any():
+        raise ParameterError(f"parameter {name!r} holds {s[np.argmax(bad)]:g}, which is out of range; "
+                             f"allowed: finite strains >= 0")
+    return s
+
+
+def is_runlike(run: Any) -> bool:
+    """Whether ``run`` is one run (a path, RunData or BeamNetwork), not a list of runs."""
+    return isinstance(run, (str, os.PathLike, RunData, BeamNetwork))
+
+
+def run_list(runs: Any, what: str) -> list:
+    """``runs`` as a list: one run (path, RunData, BeamNetwork) becomes a list of one;
+    anything not iterable raises :class:`ParameterError` naming ``what``."""
+    if is_runlike(runs):
+        return [runs]
+    try:
+        return list(runs)
+    except TypeError:
+        raise ParameterError(f"parameter 'runs' = {runs!r} is not allowed; {what} needs a run file "
+                             f"path or a list of them (run files, RunData or BeamNetwork)") from None
 
 
 @dataclass(frozen=True)
@@ -121,9 +177,7 @@ class BeamNetwork:
     def check_strains(self, strains: Any) -> np.ndarray:
         """Return ``strains`` as a float array; raise :class:`ParameterError` naming the
         file and the allowed range if one lies outside [0, final_strain]."""
-        s = np.atleast_1d(np.asarray(strains, dtype=float))
-        if s.ndim != 1:
-            raise ParameterError(f"parameter 'strain' must be a number or a 1-d list of numbers, got shape {s.shape}")
+        s = as_strain_array(strains, "strain")
         top = self.final_strain * (1.0 + STRAIN_SLACK)
         bad = ~np.isfinite(s) | (s < 0.0) | (s > top)
         if bad.any():

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from .history import FragmentHistory, FragmentStats
-from .network import BeamNetwork, NotComputedError, RunLike, strain_grid
+from .network import BeamNetwork, NotComputedError, RunLike, check_flag, check_strain_list, strain_grid
 
 __all__ = ["RunObservables", "DEFAULT_GRID"]
 
@@ -47,9 +47,9 @@ class RunObservables:
             raise ParameterError("give either 'strains' or 'grid', not both")
         if grid is not None:
             strain_grid(1.0, grid)   # validates grid
-        self.strains = None if strains is None else np.asarray(strains, dtype=float)
+        self.strains = None if strains is None else check_strain_list(strains)
         self.grid = grid if (grid is not None or strains is not None) else DEFAULT_GRID
-        self.include_boundary = bool(include_boundary)
+        self.include_boundary = check_flag("include_boundary", include_boundary)
         self._h: FragmentHistory | None = None
 
     def compute(self, run: RunLike) -> "RunObservables":

@@ -636,6 +636,9 @@ def make_report(directory: str | Path, out: str | Path, *, grid: int = DEFAULT_G
                 include_boundary: bool = False, progress: bool = False) -> Report:
     """Analyse the sweep in ``directory`` and write its figures and table into ``out``
     (``progress``: a progress bar on stderr while the run files are read)."""
+    for name, value in (("directory", directory), ("out", out)):
+        if isinstance(value, bool) or not isinstance(value, (str, os.PathLike)):
+            raise ParameterError(f"parameter {name!r} = {value!r} must be a folder (a str or a pathlib.Path)")
     rep = Report(grid=grid, per_decade=per_decade, n_bootstrap=n_bootstrap, include_boundary=include_boundary)
     out = Path(out)
     _check_out(out)

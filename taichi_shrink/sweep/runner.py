@@ -699,6 +699,12 @@ def run_sweep(spec: SweepSpec, directory: str | Path, *, workers: int | None = N
     Raises :class:`ParameterError` / :class:`OutputPathError` for a bad option, a folder
     that holds another sweep, or an unreachable scheduler — before writing anything.
     """
+    if not isinstance(spec, SweepSpec):
+        raise ParameterError(f"parameter 'spec' = {spec!r:.200} must be a taichi_shrink.sweep.SweepSpec "
+                             f"(SweepSpec.make(base_params, axes, samples, base_seed))")
+    if isinstance(directory, bool) or not isinstance(directory, (str, os.PathLike)):
+        raise ParameterError(f"parameter 'directory' = {directory!r} must be the sweep's folder (a str or a "
+                             f"pathlib.Path)")
     if isinstance(directory, str) and not directory.strip():
         raise ParameterError(f"option '--out' = {directory!r} is empty; give the sweep's folder, --out DIR")
     directory = Path(directory)
