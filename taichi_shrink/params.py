@@ -13,6 +13,7 @@ an unknown key is refused with the list of known ones.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import math
 import os
@@ -194,7 +195,7 @@ def _params_init(self, *args: Any, **kwargs: Any) -> None:
     _dataclass_init(self, **kwargs)
 
 
-_params_init.__signature__ = __import__("inspect").signature(_dataclass_init)
+_params_init.__signature__ = inspect.signature(_dataclass_init)
 Params.__init__ = _params_init
 
 
