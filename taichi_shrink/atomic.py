@@ -10,7 +10,7 @@ from typing import Iterator
 
 from .errors import OutputPathError
 
-__all__ = ["atomic_write", "why_not_a_folder"]
+__all__ = ["atomic_write", "why_not_a_folder", "same_file"]
 
 
 def why_not_a_folder(folder: str | Path) -> str | None:
@@ -26,6 +26,16 @@ def why_not_a_folder(folder: str | Path) -> str | None:
     if p.is_dir():
         return None
     return f"{str(p)!r} is a file, not a folder" if p.is_file() else f"{str(p)!r} is not a folder"
+
+
+def same_file(a: str | Path, b: str | Path) -> bool:
+    """Whether ``a`` and ``b`` name one file: the same file under two names (a link) where
+    both exist, else the same resolved path; an output that is an input would replace it."""
+    a, b = Path(a), Path(b)
+    try:
+        return os.path.samefile(a, b) if a.exists() and b.exists() else a.resolve() == b.resolve()
+    except (OSError, RuntimeError):
+        return False
 
 
 @contextmanager

@@ -49,6 +49,7 @@ import numpy as np
 
 from .atomic import atomic_write, why_not_a_folder
 from .errors import InputFileError, NewerFormatError, OutputPathError, ParameterError
+from .params import check_path
 
 __all__ = ["RunData", "write_run", "read_run", "versions", "package_versions", "check_writable", "check_run_path",
            "check_run_name", "FORMAT", "FORMAT_VERSION", "READ_FORMAT_VERSIONS"]
@@ -140,9 +141,7 @@ RUN_SUFFIXES = (".h5", ".hdf5")
 def check_run_name(path: str | Path) -> Path:
     """A run file's name, checked without touching the file system: not empty, and an
     HDF5 name (``.h5`` or ``.hdf5``); raises ParameterError naming it."""
-    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
-        raise ParameterError(f"parameter 'out' = {path!r} must be a run file's path (a str or a pathlib.Path), "
-                             f"a name ending in {' or '.join(RUN_SUFFIXES)}")
+    check_path(path, "out", "a run file's path")
     if not str(path):       # Path("") is ".", a name the user never gave
         raise ParameterError(f"parameter 'out' = '' is empty; give the run file to write, a name ending in "
                              f"{' or '.join(RUN_SUFFIXES)}")
@@ -253,8 +252,7 @@ def read_run(path: str | Path, *, snapshots: bool = True) -> RunData:
     """Read a run file; raise :class:`InputFileError` naming the file if it is missing (or
     a directory), truncated, of a format version this package does not read (a newer
     one), incomplete, lacks a required dataset or holds one of the wrong shape."""
-    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
-        raise ParameterError(f"parameter 'path' = {path!r} must be a run file's path (a str or a pathlib.Path)")
+    check_path(path, "path", "a run file's path")
     if not str(path):       # Path("") is ".", a name the user never gave
         raise InputFileError("run file name '' is empty; give a run file (RUN.h5)")
     p = Path(path)

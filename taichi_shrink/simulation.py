@@ -268,8 +268,6 @@ class Simulation:
         w = self.model.omega_max() * p0.dt
         gamma_dt = float(np.max(self.model.polygon_gamma, initial=0.0)) * p0.dt
         bound, needs = stable_omega_dt(p0.integrator, gamma_dt)
-        if p0.integrator == "gear5":
-            needs = "the Gear integrator needs <~ 0.3 of the highest frequency itself"
         if w > bound:
             log.warning("omega_max * dt = %.2f exceeds %s (omega_max: an upper bound of the highest "
                         "frequency, 1.6-1.8 times it; %s); the integration may be unstable: reduce dt "

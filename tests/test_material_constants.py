@@ -30,7 +30,7 @@ from taichi_shrink import Params
 from taichi_shrink.engine import Engine, SampleSpec, assemble
 from taichi_shrink.lattice import voronoi_lattice
 from taichi_shrink.simulation import Simulation
-from test_mechanics import HUGE, beam_index, rel_err, square_lattice
+from test_mechanics import HUGE, beam_index, rel_err, square_lattice, two_squares_contact
 
 #: the distinct, non-default constants (CGS); E, G, Y, D_s, rho, zeta all differ from
 #: their defaults and from each other's usual relations (G != E/2, Y != E)
@@ -229,17 +229,9 @@ def test_contact_of_two_squares_with_Y_not_E(few):
     q = np.zeros((11, 3))
     q[5] = [-0.1, 0.05, 0.0]
     fb = _few_forces(e, q, intact)
-    A = 0.1 * 0.95
-    R = 1.0 / math.sqrt(math.pi)
-    p1, p2 = np.array([2.0, 1.05]), np.array([1.9, 2.0])
-    line = (p2 - p1) / np.hypot(*(p2 - p1))
-    normal = np.array([line[1], -line[0]])
-    assert normal[0] > 0                               # from 4 toward 5
-    F = 2.5e9 * A * (2.0 / R) * normal
-    mid = 0.5 * (p1 + p2)
-    c4, c5 = np.array([1.5, 1.5]), np.array([2.5, 1.5]) + q[5, :2]
-    np.testing.assert_allclose(fb[b, 1], np.r_[F, ref._cross(mid - c5, F)], rtol=0, atol=1e-12 * np.abs(F).max())
-    np.testing.assert_allclose(fb[b, 0], np.r_[-F, ref._cross(mid - c4, -F)], rtol=0, atol=1e-12 * np.abs(F).max())
+    want_i, want_j, size = two_squares_contact(2.5e9, q[5])
+    np.testing.assert_allclose(fb[b, 1], want_j, rtol=0, atol=1e-12 * size)
+    np.testing.assert_allclose(fb[b, 0], want_i, rtol=0, atol=1e-12 * size)
     want = ref.beam_forces(layer, q[:9], 0.0, intact[:12])
     others = np.nonzero(intact[:12])[0]
     assert np.abs(want[others]).max() > 0

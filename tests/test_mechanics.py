@@ -815,6 +815,24 @@ def _contact(e, lat, b, q5):
     return f, q
 
 
+def two_squares_contact(Y: float, q5) -> tuple[np.ndarray, np.ndarray, float]:
+    """The closed form of test_contact_of_two_squares: squares 4 = [1,2]^2 and 5 =
+    [2,3]x[1,2], 5 moved by ``q5`` = (-0.1, 0.05, 0) overlap 0.1 x 0.95, their boundaries
+    cross at (2, 1.05) and (1.9, 2), and the force on 5 is Y A_ov (1/R_4 + 1/R_5) along the
+    normal of that line, applied at its middle. Returns the end forces (F_x, F_y, M) on 4
+    and on 5, and the force's size."""
+    A = 0.1 * 0.95
+    R = 1.0 / math.sqrt(math.pi)
+    p1, p2 = np.array([2.0, 1.05]), np.array([1.9, 2.0])
+    line = (p2 - p1) / np.hypot(*(p2 - p1))
+    normal = np.array([line[1], -line[0]])
+    assert normal[0] > 0                               # from 4 toward 5
+    F = Y * A * (2.0 / R) * normal
+    mid = 0.5 * (p1 + p2)
+    c4, c5 = np.array([1.5, 1.5]), np.array([2.5, 1.5]) + np.asarray(q5, float)[:2]
+    return np.r_[-F, ref._cross(mid - c4, -F)], np.r_[F, ref._cross(mid - c5, F)], float(np.abs(F).max())
+
+
 def test_contact_of_two_squares(grid3):
     """Squares 4 = [1,2]^2 and 5 = [2,3]x[1,2], beam broken; square 5 moved by (-0.1, 0.05):
     overlap 0.1 x 0.95, boundaries cross at (2, 1.05) and (1.9, 2); the force on 5 is
@@ -822,19 +840,9 @@ def test_contact_of_two_squares(grid3):
     lat, e, layer, p = grid3["lat"], grid3["engine"], grid3["layer"], grid3["p"]
     b = beam_index(lat, 4, 5)
     f, q = _contact(e, lat, b, [-0.1, 0.05, 0.0])
-    A = 0.1 * 0.95
-    R = 1.0 / math.sqrt(math.pi)
-    p1, p2 = np.array([2.0, 1.05]), np.array([1.9, 2.0])
-    line = (p2 - p1) / np.hypot(*(p2 - p1))
-    normal = np.array([line[1], -line[0]])
-    assert normal[0] > 0                               # from 4 toward 5
-    F = p.Y * A * (2.0 / R) * normal
-    mid = 0.5 * (p1 + p2)
-    c4, c5 = np.array([1.5, 1.5]), np.array([2.5, 1.5]) + q[5, :2]
-    want_j = np.r_[F, ref._cross(mid - c5, F)]
-    want_i = np.r_[-F, ref._cross(mid - c4, -F)]
-    np.testing.assert_allclose(f[1], want_j, rtol=0, atol=1e-12 * np.abs(F).max())
-    np.testing.assert_allclose(f[0], want_i, rtol=0, atol=1e-12 * np.abs(F).max())
+    want_i, want_j, size = two_squares_contact(p.Y, q[5])
+    np.testing.assert_allclose(f[1], want_j, rtol=0, atol=1e-12 * size)
+    np.testing.assert_allclose(f[0], want_i, rtol=0, atol=1e-12 * size)
     # a rotated overlap against the reference
     f, q = _contact(e, lat, b, [-0.06, 0.03, 0.08])
     fr, info = ref.contact_force_pair(layer, q, b, info=True)

@@ -39,10 +39,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..atomic import atomic_write
+from ..atomic import atomic_write, same_file
 from ..errors import InputFileError, ParameterError
 from ..runfile import check_writable
-from .network import BeamNetwork
+from .network import MAX_GRID, BeamNetwork
+from .network import check_grid as network_check_grid
 from .observables import DEFAULT_GRID, RunObservables
 
 __all__ = ["add_analyze_arguments", "cmd_analyze", "analyze", "parse_strains", "COLUMNS",
@@ -57,9 +58,6 @@ _INT_COLUMNS = ("n_broken", "fragments", "seed")
 _RUN_COLUMNS = ("file", "delta", "seed", "final_strain", "eps_k", "eps_c", "max_M2_over_M1",
                 "m0", "n_polygons", "n_beams")
 _SUFFIXES = {".csv": "csv", ".h5": "h5", ".hdf5": "h5"}
-#: the most strains ``--grid`` may put on each run (a row per strain and run; far more than
-#: a run file resolves, and the bound keeps a typo from asking for terabytes)
-MAX_GRID = 100_000
 
 
 def add_analyze_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -105,50 +103,29 @@ def parse_strains(text: str) -> np.ndarray:
 def check_grid(grid: int | None) -> int | None:
     """``grid`` (the number of strains per run) if 2 <= grid <= :data:`MAX_GRID` or None,
     else a :class:`ParameterError` naming it."""
-    if grid is not None and (isinstance(grid, bool) or not isinstance(grid, (int, np.integer))
-                             or not 2 <= grid <= MAX_GRID):
-        raise ParameterError(f"parameter 'grid' = {grid!r} is out of range; allowed: an integer, "
-                             f"2 <= grid <= {MAX_GRID}")
-    return grid
+    return None if grid is None else network_check_grid(grid)
 
 
 def check_not_an_input(out: str | os.PathLike, runs: Sequence[str | os.PathLike]) -> None:
     """A :class:`ParameterError` if the output table ``out`` is (the same file as) one of
     the run files ``runs``: writing it would replace the run."""
-    o = Path(out)
     for run in runs:
-        r = Path(run)
-        if not str(run):
-            continue
-        try:           # the same file under another name (a link) too; else the same path
-            same = os.path.samefile(o, r) if o.exists() and r.exists() else o.resolve() == r.resolve()
-        except (OSError, RuntimeError):
-            same = False
-        if same:
+        if str(run) and same_file(out, run):
             raise ParameterError(f"option '--out' = {str(out)!r} is one of the run files to analyse "
                                  f"({str(run)!r}); give another file name")
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    """Whether ``a`` and ``b`` name one file (a link too), or one path where either is missing."""
-    try:
-        return os.path.samefile(a, b) if a.exists() and b.exists() else a.resolve() == b.resolve()
-    except (OSError, RuntimeError):
-        return False
 
 
 def check_distinct(runs: Sequence[str | os.PathLike]) -> None:
     """A :class:`ParameterError` if one run file is given twice (under one name or two, as
     overlapping shell patterns give it): its rows would count twice in every average."""
-    seen: list[tuple[Path, str]] = []
+    seen: list[str] = []
     for run in runs:
-        p = Path(run)
-        for q, name in seen:
-            if _same_file(p, q):
+        for name in seen:
+            if same_file(run, name):
                 twice = f"as {name!r} and as {str(run)!r}" if name != str(run) else f"as {name!r} both times"
                 raise ParameterError(f"run file {str(run)!r} is given twice ({twice}); its rows would count "
                                      f"twice: give each run file once")
-        seen.append((p, str(run)))
+        seen.append(str(run))
 
 
 def _out_format(out: str | os.PathLike) -> str:

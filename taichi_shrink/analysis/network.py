@@ -29,8 +29,8 @@ from ..errors import InputFileError, ParameterError, TaichiShrinkError
 from ..runfile import RunData, read_run
 
 __all__ = ["BeamNetwork", "RunLike", "NotComputedError", "strain_grid", "as_network",
-           "STRAIN_SLACK", "check_flag", "as_strain_array", "check_strain_list", "is_runlike",
-           "run_list"]
+           "STRAIN_SLACK", "MAX_GRID", "check_grid", "check_flag", "as_strain_array", "check_strain_list",
+           "is_runlike", "run_list"]
 
 #: relative slack allowed above the final strain of a run
 STRAIN_SLACK = 1e-9
@@ -264,11 +264,23 @@ def _from_rundata(run: RunData) -> BeamNetwork:
                        beam_broken_at=broken_at, final_strain=final, attrs=dict(run.attrs))
 
 
+#: the most strains a grid may have (``analyze`` writes a row per strain and run, ``report``
+#: holds its curves on it: far more than a run file resolves, and the bound keeps a typo from
+#: asking for terabytes)
+MAX_GRID = 100_000
+
+
+def check_grid(n: Any, name: str = "parameter 'grid'") -> int:
+    """``n`` as the number of strains of a grid: an integer, 2 <= n <= :data:`MAX_GRID`;
+    else a :class:`ParameterError` naming it as ``name``."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 2 <= n <= MAX_GRID:
+        raise ParameterError(f"{name} = {n!r} is out of range; allowed: an integer, 2 <= grid <= {MAX_GRID}")
+    return int(n)
+
+
 def strain_grid(final_strain: float, n: int) -> np.ndarray:
     """``n`` equally spaced strains from 0 to ``final_strain`` inclusive.
 
-    Raises :class:`ParameterError` if ``n < 2``.
+    Raises :class:`ParameterError` unless 2 <= n <= :data:`MAX_GRID` (:func:`check_grid`).
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-        raise ParameterError(f"parameter 'grid' = {n!r} is out of range; allowed: an integer >= 2")
-    return np.linspace(0.0, float(final_strain), int(n))
+    return np.linspace(0.0, float(final_strain), check_grid(n))

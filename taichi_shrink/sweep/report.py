@@ -55,7 +55,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..analysis.network import MAX_GRID, check_grid
 from ..errors import InputFileError, ParameterError
+from ..params import check_path
 from ..runfile import check_writable, package_versions
 
 __all__ = ["make_report", "Report", "sweep_files", "FIGURES", "TABLE_COLUMNS", "DATA_FILES", "CURVE_COLUMNS",
@@ -67,12 +69,11 @@ log = logging.getLogger(__name__)
 DEFAULT_GRID = 201
 DEFAULT_PER_DECADE = 5.0
 DEFAULT_BOOTSTRAP = 200
-#: upper bounds of the options, checked before any work: each group's curves hold ``grid``
-#: strains per run, p(m) ``per_decade`` bins per decade of mass, and the cutoff fit of each
-#: group one refit (a few milliseconds) per bootstrap resample; beyond these the report
-#: runs out of memory (grid, per_decade) or time (bootstrap: 1e5 resamples take minutes per
-#: group) without being any better
-MAX_GRID = 100_000
+#: upper bounds of the options, checked before any work (grid: MAX_GRID, that of every strain
+#: grid): p(m) has ``per_decade`` bins per decade of mass, and the cutoff fit of each group
+#: one refit (a few milliseconds) per bootstrap resample; beyond these the report runs out
+#: of memory (per_decade) or time (bootstrap: 1e5 resamples take minutes per group) without
+#: being any better
 MAX_PER_DECADE = 1000.0
 MAX_BOOTSTRAP = 100_000
 
@@ -206,9 +207,7 @@ class Report:
         if not (0 < per_decade <= MAX_PER_DECADE):
             raise ParameterError(f"option '--per-decade' = {per_decade!r} is out of range; allowed: "
                                  f"0 < per_decade <= {MAX_PER_DECADE:g}")
-        if isinstance(grid, bool) or not isinstance(grid, int) or not 2 <= grid <= MAX_GRID:
-            raise ParameterError(f"option '--grid' = {grid!r} is out of range; allowed: an integer, "
-                                 f"2 <= grid <= {MAX_GRID}")
+        check_grid(grid, "option '--grid'")
         self.grid, self.per_decade = grid, float(per_decade)
         self.n_bootstrap, self.include_boundary = n_bootstrap, bool(include_boundary)
         self.notes: list[str] = []
@@ -636,9 +635,8 @@ def make_report(directory: str | Path, out: str | Path, *, grid: int = DEFAULT_G
                 include_boundary: bool = False, progress: bool = False) -> Report:
     """Analyse the sweep in ``directory`` and write its figures and table into ``out``
     (``progress``: a progress bar on stderr while the run files are read)."""
-    for name, value in (("directory", directory), ("out", out)):
-        if isinstance(value, bool) or not isinstance(value, (str, os.PathLike)):
-            raise ParameterError(f"parameter {name!r} = {value!r} must be a folder (a str or a pathlib.Path)")
+    check_path(directory, "directory", "a folder")
+    check_path(out, "out", "a folder")
     rep = Report(grid=grid, per_decade=per_decade, n_bootstrap=n_bootstrap, include_boundary=include_boundary)
     out = Path(out)
     _check_out(out)

@@ -75,7 +75,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from ..errors import InputFileError, NewerFormatError, ParameterError, TaichiShrinkError
-from ..params import Params
+from ..params import Params, check_path
 from ..runtime import cores
 from .spec import RunSpec, SweepSpec, check_directory, write_manifest
 
@@ -702,9 +702,7 @@ def run_sweep(spec: SweepSpec, directory: str | Path, *, workers: int | None = N
     if not isinstance(spec, SweepSpec):
         raise ParameterError(f"parameter 'spec' = {spec!r:.200} must be a taichi_shrink.sweep.SweepSpec "
                              f"(SweepSpec.make(base_params, axes, samples, base_seed))")
-    if isinstance(directory, bool) or not isinstance(directory, (str, os.PathLike)):
-        raise ParameterError(f"parameter 'directory' = {directory!r} must be the sweep's folder (a str or a "
-                             f"pathlib.Path)")
+    check_path(directory, "directory", "the sweep's folder")
     if isinstance(directory, str) and not directory.strip():
         raise ParameterError(f"option '--out' = {directory!r} is empty; give the sweep's folder, --out DIR")
     directory = Path(directory)

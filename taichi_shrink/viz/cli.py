@@ -21,13 +21,13 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputFileError, ParameterError
 from ..lattice import Lattice, voronoi_lattice
+from ..atomic import same_file
 from ..runfile import RunData, check_writable
 
 __all__ = ["add_render_arguments", "cmd_render", "lattice_from_run", "parse_strains",
@@ -76,7 +76,7 @@ def _movie_strains(run: RunData, every: float, given: float | None) -> np.ndarra
     ``every`` below the run's strain per step is raised to it, with a warning. A movie of
     more than :data:`MAX_MOVIE_FRAMES` frames is refused (``given``: the ``--frame-every``
     the user gave, None for the default), one of more than MANY_FRAMES warned about."""
-    from .movie import MANY_FRAMES
+    from .movie import MANY_FRAMES, warn_many_frames
     final = float(run.final_strain)
     step = _strain_per_step(run.params)
     if step > 0 and every < step * (1 - 1e-9):
@@ -94,9 +94,7 @@ def _movie_strains(run: RunData, every: float, given: float | None) -> np.ndarra
                              f"frames (frame_every >= final strain / {MAX_MOVIE_FRAMES:,} = "
                              f"{final / MAX_MOVIE_FRAMES:.3g})")
     if n > MANY_FRAMES:
-        log.warning("parameter 'frame_every' = %g gives a movie of %d frames to strain %g (at most one per time "
-                    "step; ~20 ms each at L = 80 and 1024 x 1024 pixels); the default, the final strain / 200, "
-                    "gives 201", every, n, final)
+        warn_many_frames(every, n, final, default="the final strain / 200")
     return every * np.arange(n)
 
 
@@ -217,12 +215,7 @@ def _snapshot_index(run: RunData, at: float, strains: np.ndarray) -> int:
 
 def _check_not_the_run(out: Path, run: str) -> None:
     """A ParameterError if the picture or movie ``out`` would replace the run file ``run``."""
-    try:
-        same = (os.path.samefile(out, run) if out.exists() and Path(run).exists()
-                else out.resolve() == Path(run).resolve())
-    except (OSError, RuntimeError):
-        same = False
-    if same and str(run):
+    if str(run) and same_file(out, run):
         raise ParameterError(f"option '--out' = {str(out)!r} is the run file to draw; give another file name")
 
 

@@ -49,6 +49,16 @@ MAX_FPS = 240
 MOVIE_SUFFIXES = (".mp4", ".m4v")
 
 
+def warn_many_frames(frame_every: float, n: int, until: float, up_to: str = "",
+                     default: str = "until / 200") -> None:
+    """The warning about a movie of ``n`` frames, more than :data:`MANY_FRAMES`, at
+    ``frame_every`` to strain ``until`` (``up_to``: "up to " where the run may end before;
+    ``default``: how the default interval is named)."""
+    log.warning("parameter 'frame_every' = %g gives a movie of %s%d frames to strain %g (at most one per time "
+                "step; ~20 ms each at L = 80 and 1024 x 1024 pixels); the default, %s, gives 201",
+                frame_every, up_to, n, until, default)
+
+
 def _publish(tmp: str | Path, path: Path) -> None:
     """Give a finished temporary file the usual permissions (mkstemp makes it 0600) and
     move it to its name."""
@@ -409,10 +419,8 @@ class LiveOutput:
                 fe = until / 200.0
             self.frame_every = check_frame_every(fe)
             if until is not None and until / self.frame_every > MANY_FRAMES:
-                n = math.floor(until / self.frame_every) + 1
-                log.warning("parameter 'frame_every' = %g gives a movie of up to %d frames to strain %g (at "
-                            "most one per time step; ~20 ms each at L = 80 and 1024 x 1024 pixels); the "
-                            "default, until / 200, gives 201", self.frame_every, n, until)
+                warn_many_frames(self.frame_every, math.floor(until / self.frame_every) + 1, until,
+                                 "up to ", "until / 200")
             self._writer = MovieWriter(self.movie_path, self.fps)   # checks fps and the path
             import imageio_ffmpeg
             try:
